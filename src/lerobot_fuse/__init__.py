@@ -1,0 +1,7 @@
+"""lerobot-fuse: FuSe multisensory finetuning as a LeRobot policy plugin.
+
+Importing the package registers the ``fuse`` policy type and the ``fuse_sim`` environment type with
+LeRobot, which is what its ``lerobot_policy_fuse`` discovery shim relies on.
+"""
+
+__version__ = "0.1.0"

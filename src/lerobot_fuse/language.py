@@ -1,0 +1,242 @@
+"""FuSe's language table: the 9 modal commands of each instruction, their validity bits and rephrasings.
+
+The table is the one JSON file ``meta/fuse_language.json`` of a data set (DESIGN section 3). The converter
+and the simulator write it, the policy's processor reads it and saves it with the checkpoint.
+
+Command order (index: meaning): 0 simple, 1 unused, 2 visual, 3 tactile, 4 audio, 5 visual+tactile,
+6 visual+audio, 7 tactile+audio, 8 visual+tactile+audio.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import random
+from dataclasses import dataclass, field
+from pathlib import Path
+
+FORMAT = "fuse-language/1"
+LANGUAGE_TABLE_PATH = "meta/fuse_language.json"
+COMMAND_ORDER: tuple[str, ...] = (
+    "simple",
+    "",
+    "visual",
+    "tactile",
+    "audio",
+    "visual,tactile",
+    "visual,audio",
+    "tactile,audio",
+    "visual,tactile,audio",
+)
+NUM_COMMANDS = len(COMMAND_ORDER)
+# Index of the command that names exactly this set of modalities.
+COMMAND_INDEX: dict[frozenset[str], int] = {
+    frozenset(name.split(",")): i for i, name in enumerate(COMMAND_ORDER) if name and name != "simple"
+}
+NUM_REPHRASINGS = 20
+
+# The project's own rephrasing vocabulary: verb phrases that may replace the leading verb of a command
+# and polite frames around it. Combined they give 20 distinct rephrasings per command.
+_GRAB_VERBS = ("Pick up", "Grasp", "Take", "Get", "Lift", "Fetch", "Retrieve", "Seize", "Pick", "Collect")
+_PUSH_VERBS = ("Press", "Hit", "Tap", "Push down", "Activate", "Poke", "Depress", "Strike", "Touch", "Punch")
+_FRAMES = ("{}", "Please {}", "Now {}", "Could you {}", "I want you to {}")
+
+
+def template_commands(
+    name: str,
+    visual: str | None = None,
+    tactile: str | None = None,
+    audio: str | None = None,
+) -> list[str]:
+    """Builds the 9 modal commands for a grasping instruction from an object's attributes.
+
+    Args:
+        name: The object's name as the simple instruction says it ("silver keys").
+        visual: How it looks ("silver, large"), or None when the scene gives no visual cue.
+        tactile: How it feels ("metallic, sharp"), or None.
+        audio: How it sounds ("jangly"), or None for a silent object.
+
+    Returns:
+        Nine strings in `COMMAND_ORDER`; a command that needs a missing attribute is "".
+    """
+    attributes = {"visual": visual, "tactile": tactile, "audio": audio}
+    phrase = {"visual": " looks {}", "tactile": " feels {}", "audio": " sounds {}"}
+    commands = [f"Grab the {name}.", ""]
+    for order_name in COMMAND_ORDER[2:]:
+        modalities = order_name.split(",")
+        if any(not attributes[m] for m in modalities):
+            commands.append("")
+            continue
+        parts = [phrase[m].format(attributes[m]) for m in modalities]
+        commands.append("Grab the object that" + " and".join(parts) + ".")
+    return commands
+
+
+def button_commands(color: str, sound: str | None) -> list[str]:
+    """Builds the 9 modal commands for a button-pressing instruction.
+
+    Args:
+        color: The button's colour ("red").
+        sound: What it plays when pressed ("whistling"), or None for a silent button.
+
+    Returns:
+        Nine strings in `COMMAND_ORDER`. Buttons carry no tactile information, so every command that
+        involves touch is invalid ("").
+    """
+    commands = [""] * NUM_COMMANDS
+    commands[0] = f"Push the {color} button."
+    commands[2] = commands[0]
+    if sound:
+        commands[4] = f"Push the button that plays {sound}."
+        commands[6] = f"Push the {color} button that plays {sound}."
+    return commands
+
+
+def rephrase(command: str, count: int = NUM_REPHRASINGS) -> list[str]:
+    """Returns `count` distinct rephrasings of a templated command (empty for an empty command).
+
+    The original rephrasings were generated with an LLM and are not public; these come from the
+    project's own verb and frame vocabulary, deterministic, so a table can always be rebuilt.
+    """
+    if not command:
+        return []
+    first, _, rest = command.partition(" ")
+    verbs = _GRAB_VERBS if first == "Grab" else _PUSH_VERBS if first == "Push" else (first,)
+    variants = []
+    for frame in _FRAMES:
+        for verb in verbs:
+            sentence = f"{verb} {rest}"
+            if frame != "{}":
+                sentence = frame.format(sentence[0].lower() + sentence[1:])
+            if frame.startswith("Could"):
+                sentence = sentence.rstrip(".") + "?"
+            if sentence != command and sentence not in variants:
+                variants.append(sentence)
+    # Spread the picks over frames rather than taking the first frame's verbs only.
+    stride = max(1, len(variants) // count)
+    picked = variants[::stride][:count]
+    return picked + [v for v in variants if v not in picked][: count - len(picked)]
+
+
+@dataclass
+class InstructionEntry:
+    """The language annotations of one simple instruction."""
+
+    commands: list[str]
+    valid: list[bool]
+    rephrasings: list[list[str]]
+
+    def __post_init__(self) -> None:
+        for key in ("commands", "valid", "rephrasings"):
+            found = len(getattr(self, key))
+            if found != NUM_COMMANDS:
+                raise ValueError(f"language table entry: '{key}' must have {NUM_COMMANDS} entries, found {found}")
+        self.valid = [bool(v) and bool(c) for v, c in zip(self.valid, self.commands, strict=True)]
+
+    @classmethod
+    def from_commands(cls, commands: list[str], with_rephrasings: bool = True) -> InstructionEntry:
+        """Builds an entry whose validity bits follow from which commands are non-empty."""
+        return cls(
+            commands=list(commands),
+            valid=[bool(c) for c in commands],
+            rephrasings=[rephrase(c) if with_rephrasings else [] for c in commands],
+        )
+
+    @classmethod
+    def simple_only(cls, task: str) -> InstructionEntry:
+        """Fallback for a data set without a language table: every modal command is the simple task."""
+        commands = [task if i != 1 else "" for i in range(NUM_COMMANDS)]
+        return cls(commands=commands, valid=[bool(c) for c in commands], rephrasings=[[] for _ in commands])
+
+
+@dataclass
+class LanguageTable:
+    """All instructions of a data set, keyed by the simple instruction (the data set's `task`)."""
+
+    instructions: dict[str, InstructionEntry] = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)
+    _warned: bool = field(default=False, repr=False, compare=False)
+
+    def __len__(self) -> int:
+        return len(self.instructions)
+
+    def add(self, task: str, entry: InstructionEntry) -> None:
+        self.instructions[task] = entry
+
+    def entry(self, task: str) -> InstructionEntry:
+        """The entry of `task`; a task the table lacks falls back to simple-only, with one warning."""
+        found = self.instructions.get(task)
+        if found is not None:
+            return found
+        if not self._warned:
+            logging.warning(
+                "FuSe language table has no entry for task %r%s: every modal command falls back to the "
+                "simple task (warned once).",
+                task,
+                "" if self.instructions else " (the data set has no meta/fuse_language.json)",
+            )
+            self._warned = True
+        return InstructionEntry.simple_only(task)
+
+    def to_dict(self) -> dict:
+        return {
+            **self.extra,
+            "format": FORMAT,
+            "order": list(COMMAND_ORDER),
+            "instructions": {
+                task: {"commands": e.commands, "valid": e.valid, "rephrasings": e.rephrasings}
+                for task, e in self.instructions.items()
+            },
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "<dict>") -> LanguageTable:
+        if data.get("format") != FORMAT:
+            raise ValueError(f"{source}: 'format' must be {FORMAT!r}, found {data.get('format')!r}")
+        if list(data.get("order", [])) != list(COMMAND_ORDER):
+            raise ValueError(f"{source}: 'order' must be {list(COMMAND_ORDER)}, found {data.get('order')}")
+        table = cls(extra={k: v for k, v in data.items() if k not in ("format", "order", "instructions")})
+        for task, raw in data.get("instructions", {}).items():
+            try:
+                table.add(task, InstructionEntry(raw["commands"], raw["valid"], raw["rephrasings"]))
+            except (KeyError, ValueError) as err:
+                raise ValueError(f"{source}: instruction {task!r}: {err}") from err
+        return table
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.to_dict(), indent=1, ensure_ascii=False))
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> LanguageTable:
+        path = Path(path)
+        return cls.from_dict(json.loads(path.read_text()), source=str(path))
+
+    @classmethod
+    def from_dataset_root(cls, root: str | Path | None) -> LanguageTable:
+        """Reads `meta/fuse_language.json` under a data set root; an empty table when there is none."""
+        if root is None:
+            return cls()
+        path = Path(root) / LANGUAGE_TABLE_PATH
+        return cls.load(path) if path.is_file() else cls()
+
+
+def sample_instruction(
+    entry: InstructionEntry, rng: random.Random, rephrase_prob: float = 0.5
+) -> tuple[int, str]:
+    """Draws the action-loss instruction of one training frame.
+
+    Uniform over the entry's valid modal commands; the chosen command is replaced by one of its
+    rephrasings with probability `rephrase_prob` (when it has any).
+
+    Returns:
+        The command index (in `COMMAND_ORDER`) and the text.
+    """
+    choices = [i for i, ok in enumerate(entry.valid) if ok]
+    index = rng.choice(choices)
+    text = entry.commands[index]
+    if entry.rephrasings[index] and rng.random() < rephrase_prob:
+        text = rng.choice(entry.rephrasings[index])
+    return index, text
