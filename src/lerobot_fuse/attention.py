@@ -1,0 +1,108 @@
+"""Who may attend to whom in FuSe's prefix: the one place these rules are written down.
+
+The prefix is a list of token groups, each with a role:
+
+- ``CONTEXT``: cameras, language, tactile and audio tokens. One bidirectional block: every context token
+  attends to every visible context token.
+- ``STATE``: proprioception. Attends to the visible context and to itself; context does not attend to it
+  (SmolVLA's layout: the state opens a new block after images and language).
+- ``READOUT``: FuSe's language readout tokens. Attend to everything visible (context, state, readouts);
+  nothing but readouts attends to them, so adding them never changes any other token's output.
+
+A token is *visible* when its group's per-sample mask is true: padding and sensors masked out (absent,
+invalid or excluded from a generative pass) are invisible to every token. Inputs of invisible tokens
+therefore cannot change any visible output. Each token also attends to itself, so no row is empty.
+
+Action tokens (the backbone's suffix) attend to every visible non-readout prefix token and causally to
+each other; the backbone builds that part from `prefix_visibility` (readouts are never in an action pass).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+import torch
+from torch import Tensor
+
+
+class Role(IntEnum):
+    CONTEXT = 0
+    STATE = 1
+    READOUT = 2
+
+
+# ATTENDS[query_role][key_role]: may a query token of this role attend to a key token of that role?
+ATTENDS = {
+    Role.CONTEXT: {Role.CONTEXT: True, Role.STATE: False, Role.READOUT: False},
+    Role.STATE: {Role.CONTEXT: True, Role.STATE: True, Role.READOUT: False},
+    Role.READOUT: {Role.CONTEXT: True, Role.STATE: True, Role.READOUT: True},
+}
+
+
+@dataclass
+class TokenGroup:
+    """Consecutive prefix tokens that share a role and a visibility mask.
+
+    Attributes:
+        name: What the tokens are ("camera:observation.images.primary", "language", "tactile", ...).
+        role: Their `Role`.
+        tokens: (B, n, D) embeddings.
+        mask: (B, n) bool, true where a token is visible.
+    """
+
+    name: str
+    role: Role
+    tokens: Tensor
+    mask: Tensor
+
+    def masked(self, visible: Tensor) -> TokenGroup:
+        """The same tokens, visible only for samples where `visible` (B,) is true."""
+        return TokenGroup(self.name, self.role, self.tokens, self.mask & visible[:, None])
+
+
+def concat_groups(groups: list[TokenGroup]) -> tuple[Tensor, Tensor, Tensor]:
+    """Concatenates groups into (embeddings (B, L, D), visibility (B, L), roles (L,))."""
+    embeddings = torch.cat([g.tokens for g in groups], dim=1)
+    visible = torch.cat([g.mask for g in groups], dim=1)
+    roles = torch.cat(
+        [torch.full((g.tokens.shape[1],), int(g.role), dtype=torch.long) for g in groups]
+    ).to(embeddings.device)
+    return embeddings, visible, roles
+
+
+def prefix_attention(visible: Tensor, roles: Tensor) -> Tensor:
+    """(B, L, L) bool mask: entry [b, i, j] is true when token i may attend to token j."""
+    table = torch.tensor(
+        [[ATTENDS[Role(q)][Role(k)] for k in range(len(Role))] for q in range(len(Role))],
+        dtype=torch.bool,
+        device=visible.device,
+    )
+    allowed = table[roles[:, None], roles[None, :]]
+    attend = allowed[None] & visible[:, None, :]
+    eye = torch.eye(roles.shape[0], dtype=torch.bool, device=visible.device)
+    return attend | eye[None]
+
+
+def position_ids(visible: Tensor) -> Tensor:
+    """Rotary positions counting visible tokens only, as SmolVLA does for padding."""
+    return torch.cumsum(visible.long(), dim=1) - 1
+
+
+def with_action_suffix(prefix_att: Tensor, prefix_visible: Tensor, roles: Tensor, suffix_len: int) -> Tensor:
+    """Extends a prefix mask with `suffix_len` action tokens (causal among themselves).
+
+    Prefix tokens never attend to action tokens; action tokens attend to visible non-readout prefix
+    tokens.
+    """
+    batch, prefix_len = prefix_visible.shape
+    device = prefix_visible.device
+    readable = prefix_visible & (roles != int(Role.READOUT))[None]
+    top = torch.cat(
+        [prefix_att, torch.zeros(batch, prefix_len, suffix_len, dtype=torch.bool, device=device)], dim=2
+    )
+    causal = torch.ones(suffix_len, suffix_len, dtype=torch.bool, device=device).tril()
+    bottom = torch.cat(
+        [readable[:, None, :].expand(batch, suffix_len, prefix_len), causal[None].expand(batch, -1, -1)], dim=2
+    )
+    return torch.cat([top, bottom], dim=1)

@@ -1,0 +1,207 @@
+"""SmolVLA as a FuSe backbone: SmolVLM prefix (cameras, language, new sensors, state) + flow-matching expert.
+
+The adapter owns LeRobot's own `VLAFlowMatching` module (so checkpoint keys are SmolVLA's, under
+``model.``) and rebuilds only what FuSe changes: the prefix is assembled from token groups and its
+attention mask comes from `lerobot_fuse.attention` instead of SmolVLA's fixed layout.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from pathlib import Path
+
+import torch
+from lerobot.configs import PreTrainedConfig
+from lerobot.policies.common.flow_matching import euler_integrate
+from lerobot.policies.common.vla_utils import pad_vector, resize_with_pad
+from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
+from lerobot.policies.smolvla.modeling_smolvla import VLAFlowMatching
+from lerobot.utils.constants import OBS_STATE
+from safetensors.torch import load_file
+from torch import Tensor
+
+from lerobot_fuse.attention import (
+    Role,
+    TokenGroup,
+    concat_groups,
+    position_ids,
+    prefix_attention,
+    with_action_suffix,
+)
+from lerobot_fuse.backbones.base import Backbone
+
+CHECKPOINT_PREFIX = "model."
+
+
+def resolve_checkpoint_dir(path: str) -> Path:
+    """A local checkpoint directory for a hub id or path (only config and weights are fetched)."""
+    local = Path(path)
+    if local.is_dir():
+        return local
+    from huggingface_hub import snapshot_download
+
+    return Path(snapshot_download(repo_id=path, allow_patterns=["config.json", "model.safetensors"]))
+
+
+def load_smolvla_config(backbone_path: str, fuse_config) -> tuple[SmolVLAConfig, Path]:
+    """The backbone's SmolVLA config with FuSe's features and action settings applied."""
+    checkpoint_dir = resolve_checkpoint_dir(backbone_path)
+    base = PreTrainedConfig.from_pretrained(checkpoint_dir)
+    if not isinstance(base, SmolVLAConfig):
+        raise ValueError(
+            f"backbone_path '{backbone_path}': expected a SmolVLA checkpoint (type 'smolvla'), found '{base.type}'"
+        )
+    vlm = Path(base.vlm_model_name)
+    if not vlm.is_absolute() and (checkpoint_dir / vlm).is_dir():
+        vlm = checkpoint_dir / vlm
+    values = {f.name: getattr(base, f.name) for f in dataclasses.fields(base) if f.init}
+    values.update(
+        vlm_model_name=str(vlm) if vlm.exists() else base.vlm_model_name,
+        load_vlm_weights=False,  # SmolVLA checkpoints hold the VLM's weights themselves
+        input_features=dict(fuse_config.input_features),
+        output_features=dict(fuse_config.output_features),
+        chunk_size=fuse_config.chunk_size,
+        n_action_steps=fuse_config.n_action_steps,
+        num_steps=fuse_config.num_denoising_steps,
+        tokenizer_max_length=fuse_config.tokenizer_max_length,
+        train_expert_only=not fuse_config.train_vlm,
+        freeze_vision_encoder=fuse_config.freeze_vision_encoder,
+        device=fuse_config.device,
+        push_to_hub=False,
+        compile_model=False,
+        rtc_config=None,
+    )
+    return SmolVLAConfig(**values), checkpoint_dir
+
+
+class SmolVLABackbone(Backbone):
+    """FuSe's view of SmolVLA."""
+
+    def __init__(self, fuse_config):
+        super().__init__()
+        self.smolvla_config, self.checkpoint_dir = load_smolvla_config(fuse_config.backbone_path, fuse_config)
+        self.camera_keys = list(fuse_config.camera_keys)
+        self.flow = VLAFlowMatching(self.smolvla_config)
+        self.vlm = self.flow.vlm_with_expert
+        self.width = self.vlm.config.text_config.hidden_size
+
+    @property
+    def tokenizer(self):
+        return self.vlm.processor.tokenizer
+
+    def load_pretrained_weights(self) -> dict[str, list[str]]:
+        weights = self.checkpoint_dir / "model.safetensors"
+        if not weights.is_file():
+            raise FileNotFoundError(f"backbone_path: no model.safetensors in {self.checkpoint_dir}")
+        state = {
+            k.removeprefix(CHECKPOINT_PREFIX): v for k, v in load_file(str(weights)).items()
+            if k.startswith(CHECKPOINT_PREFIX)
+        }
+        own = self.flow.state_dict()
+        mismatched = [k for k, v in state.items() if k in own and own[k].shape != v.shape]
+        for key in mismatched:
+            state.pop(key)
+        result = self.flow.load_state_dict(state, strict=False)
+        loaded = [k for k in state if k not in result.unexpected_keys]
+        return {
+            "loaded": loaded,
+            "missing": list(result.missing_keys),
+            "unexpected": list(result.unexpected_keys),
+            "mismatched": mismatched,
+        }
+
+    def camera_groups(self, batch: dict[str, Tensor]) -> list[TokenGroup]:
+        groups = []
+        width, height = self.smolvla_config.resize_imgs_with_padding or (None, None)
+        for key in self.camera_keys:
+            image = batch[key]
+            image = image[:, -1] if image.ndim == 5 else image
+            if width is not None:
+                image = resize_with_pad(image, height, width, pad_value=0)
+            tokens = self.vlm.embed_image(image * 2.0 - 1.0)
+            tokens = tokens * math.sqrt(tokens.shape[-1])
+            present = batch.get(f"{key}_padding_mask")
+            present = torch.ones(image.shape[0], dtype=torch.bool, device=image.device) if present is None else present.bool()
+            if self.smolvla_config.add_image_special_tokens:
+                start = self._special_tokens(self.flow.global_image_start_token, image.shape[0])
+                end = self._special_tokens(self.flow.image_end_token, image.shape[0])
+                tokens = torch.cat([start, tokens, end], dim=1)
+            mask = present[:, None].expand(-1, tokens.shape[1])
+            groups.append(TokenGroup(f"camera:{key}", Role.CONTEXT, tokens, mask))
+        return groups
+
+    def _special_tokens(self, ids: Tensor, batch_size: int) -> Tensor:
+        return self.vlm.embed_language_tokens(ids.to(self.vlm.vlm.device))[None].expand(batch_size, -1, -1)
+
+    def language_group(self, tokens: Tensor, mask: Tensor) -> TokenGroup:
+        embeddings = self.text_features(tokens)
+        return TokenGroup("language", Role.CONTEXT, embeddings * math.sqrt(embeddings.shape[-1]), mask.bool())
+
+    def state_group(self, batch: dict[str, Tensor]) -> TokenGroup:
+        state = batch[OBS_STATE]
+        state = state[:, -1] if state.ndim == 3 else state
+        tokens = self.flow.state_proj(pad_vector(state, self.smolvla_config.max_state_dim))[:, None]
+        mask = torch.ones(tokens.shape[:2], dtype=torch.bool, device=tokens.device)
+        return TokenGroup("state", Role.STATE, tokens, mask)
+
+    def text_features(self, tokens: Tensor) -> Tensor:
+        return self.vlm.embed_language_tokens(tokens)
+
+    def encode(self, groups: list[TokenGroup]) -> Tensor:
+        embeddings, visible, roles = concat_groups(groups)
+        # A cache is requested only because SmolVLA's prefix-only path runs every layer as
+        # self-attention when it fills one; the cache itself is discarded.
+        (outputs, _), _ = self.vlm.forward(
+            attention_mask=prefix_attention(visible, roles),
+            position_ids=position_ids(visible),
+            past_key_values=None,
+            inputs_embeds=[embeddings, None],
+            use_cache=True,
+        )
+        return outputs
+
+    def pad_actions(self, actions: Tensor) -> Tensor:
+        return pad_vector(actions, self.smolvla_config.max_action_dim)
+
+    def action_loss(
+        self, groups: list[TokenGroup], actions: Tensor, noise: Tensor | None = None, time: Tensor | None = None
+    ) -> Tensor:
+        action_dim = actions.shape[-1]
+        actions = self.pad_actions(actions)
+        noise = self.flow.sample_noise(actions.shape, actions.device) if noise is None else noise
+        time = self.flow.sample_time(actions.shape[0], actions.device) if time is None else time
+        t = time[:, None, None]
+        noisy = t * noise + (1 - t) * actions
+        prefix, visible, roles = concat_groups(groups)
+        suffix, suffix_visible, _ = self.flow.embed_suffix(noisy, time)
+        attention = with_action_suffix(prefix_attention(visible, roles), visible, roles, suffix.shape[1])
+        (_, suffix_out), _ = self.vlm.forward(
+            attention_mask=attention,
+            position_ids=position_ids(torch.cat([visible, suffix_visible], dim=1)),
+            past_key_values=None,
+            inputs_embeds=[prefix, suffix],
+            use_cache=False,
+        )
+        velocity = self.flow.action_out_proj(suffix_out[:, -self.smolvla_config.chunk_size :].float())
+        return torch.nn.functional.mse_loss(noise - actions, velocity, reduction="none")[..., :action_dim]
+
+    def sample_actions(self, groups: list[TokenGroup], noise: Tensor | None = None) -> Tensor:
+        prefix, visible, roles = concat_groups(groups)
+        shape = (prefix.shape[0], self.smolvla_config.chunk_size, self.smolvla_config.max_action_dim)
+        noise = self.flow.sample_noise(shape, prefix.device) if noise is None else self.pad_actions(noise)
+        _, cache = self.vlm.forward(
+            attention_mask=prefix_attention(visible, roles),
+            position_ids=position_ids(visible),
+            past_key_values=None,
+            inputs_embeds=[prefix, None],
+            use_cache=True,
+        )
+        return euler_integrate(
+            lambda x_t, t: self.flow.denoise_step(
+                prefix_pad_masks=visible, past_key_values=cache, x_t=x_t, timestep=t
+            ),
+            noise,
+            self.smolvla_config.num_steps,
+        )

@@ -1,0 +1,295 @@
+"""Configuration of the FuSe policy (``--policy.type=fuse``)."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTrainedConfig
+from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
+from lerobot.utils.constants import ACTION, OBS_STATE
+
+SENSOR_NAMES = ("tactile", "audio")
+
+
+@PreTrainedConfig.register_subclass("fuse")
+@dataclass
+class FuseConfig(PreTrainedConfig):
+    """FuSe: finetune a pretrained vision-language-action policy with touch and sound, grounded in language.
+
+    Features are routed by key, not by LeRobot's feature type (which calls every image VISUAL and every
+    float vector STATE): the tactile and audio keys below go to their encoders and are never normalised
+    as state nor shown to the VLM as cameras; the remaining VISUAL features are the backbone's cameras;
+    ``observation.state`` is its proprioception; any other data set feature is ignored with one log line.
+
+    Backbone:
+        backbone_type: Which backbone adapter wraps the pretrained policy (``smolvla``).
+        backbone_path: Hub id or local directory of the pretrained backbone checkpoint
+            (``lerobot/smolvla_base``, or a directory written by ``lerobot-fuse make-tiny-backbone``). Its
+            config always comes from here; a relative ``vlm_model_name`` in it is resolved against it.
+        load_backbone_weights: Load the backbone's weights from ``backbone_path`` (False: random init,
+            the "FuSe from scratch" condition). Checkpoints of this policy carry all weights and never
+            reload the backbone.
+        train_vlm: Train the VLM trunk (the paper freezes only the text encoder). False trains only
+            the action expert, the new encoders and the FuSe heads, as SmolVLA's default finetuning does.
+        freeze_vision_encoder: Keep the VLM's camera encoder frozen.
+        chunk_size: Actions predicted per model call (the paper: 4).
+        n_action_steps: Actions executed per model call (<= chunk_size).
+        num_denoising_steps: Flow-matching integration steps at inference.
+        tokenizer_max_length: Token budget of the action instruction.
+
+    Sensors:
+        tactile_keys: Keys of the tactile images; one shared encoder sees all of them.
+        tactile_background_keys: The no-contact frame of each tactile key, subtracted after resizing.
+            None means ``<key>_background``; an empty list disables background subtraction.
+        tactile_size: Side the tactile frames (and backgrounds) are resized to before subtracting.
+        tactile_mean: Per-channel mean of the background-subtracted tactile image (in [0, 1] units).
+        tactile_std: Per-channel standard deviation of the background-subtracted tactile image.
+        audio_waveform_key: Key of the raw microphone window (float (N,)); turned into a log-mel
+            spectrogram by the preprocessor.
+        audio_mel_key: Key of a precomputed spectrogram (float (n_mels, frames)); used as is when the
+            data set has no waveform. The preprocessor always writes the spectrogram to this key.
+        audio_valid_key: Key of the microphone-present flag; samples where it is 0 run with audio masked.
+        audio_sample_rate: Sample rate of the waveform (the WidowX data: 44.1 kHz).
+        audio_n_fft: FFT size of the spectrogram.
+        audio_hop_length: Hop of the spectrogram; None picks ``samples // (audio_frames - 1)`` so one
+            window gives ``audio_frames`` frames (347 at 44.1 kHz, as the released code).
+        audio_n_mels: Mel bins.
+        audio_frames: Time frames of the spectrogram (cropped or padded to this).
+        optional_sensors: Sensors (``tactile``, ``audio``) that may be absent from a batch; an absent
+            optional sensor is masked out through attention. A required sensor that is absent is an error.
+
+    Encoders:
+        tactile_encoder: timm model name of the tactile ViT (``vit_small_patch16_224``: TVL's ViT-S/16).
+        tactile_encoder_width: Override of the ViT width (None keeps the model's), for small test models.
+        tactile_encoder_depth: Override of the ViT depth (None keeps the model's).
+        tactile_checkpoint: Path or ``hub_repo_id/filename`` of TVL tactile-encoder weights; None: random.
+        freeze_tactile_encoder: Keep the tactile ViT's weights fixed.
+        tactile_tokens_per_sensor: Tokens per tactile sensor: 1 is mean pooling (the Octo variant),
+            more uses that many learned queries with cross-attention (the VLA variant used 64).
+        audio_encoder_layers: Blocks per stage of the audio ResNet v2 ((2, 2, 2, 2): ResNet-26).
+        audio_encoder_channels: Output channels per stage of the audio ResNet.
+        audio_encoder_groups: GroupNorm groups of the audio ResNet.
+        audio_tokens: Tokens of the audio encoder; a square number (the spectrogram's feature map is
+            pooled to a sqrt x sqrt grid; 16 as in the paper).
+
+    FuSe heads and losses:
+        num_readout_tokens: Language readout tokens; they attend to the observation and are attended to
+            by nothing but themselves. The auxiliary heads read them.
+        pooling_heads: Heads of the attention-pooling block shared by both contrastive embeddings.
+        contrastive_dim: Size of the contrastive embeddings.
+        contrastive_temperature_init: Initial value of the learnable multiplicative temperature.
+        generative_width: Width of the description decoder.
+        generative_layers: Layers of the description decoder.
+        generative_heads: Attention heads of the description decoder.
+        max_description_length: Tokens of a description (targets are truncated to this).
+        generative_combinations_per_step: How many of the 7 sensor combinations the generative loss
+            samples per step (7: all of them, as the released code; fewer trades signal for speed).
+        beta: Weight of the generative loss.
+        lambda_: Weight of the contrastive loss (``lambda`` is a Python keyword).
+        rephrase_prob: Probability that the sampled command is replaced by one of its rephrasings.
+        sample_instructions: Draw each training frame's instruction from its valid modal commands;
+            False keeps the simple instruction.
+        language_table_path: The ``fuse_language.json`` to use; None reads ``meta/fuse_language.json``
+            of the training data set.
+
+    Optimisation (the paper's: AdamW, weight decay 0.01, clip 1.0, cosine with 2k warmup to 3e-4):
+        optimizer_lr, optimizer_betas, optimizer_eps, optimizer_weight_decay, optimizer_grad_clip_norm,
+        scheduler_warmup_steps, scheduler_decay_steps, scheduler_decay_lr.
+    """
+
+    n_obs_steps: int = 1
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.IDENTITY,
+            "STATE": NormalizationMode.MEAN_STD,
+            "ACTION": NormalizationMode.MEAN_STD,
+        }
+    )
+
+    backbone_type: str = "smolvla"
+    backbone_path: str = "lerobot/smolvla_base"
+    load_backbone_weights: bool = True
+    train_vlm: bool = True
+    freeze_vision_encoder: bool = True
+    chunk_size: int = 4
+    n_action_steps: int = 4
+    num_denoising_steps: int = 10
+    tokenizer_max_length: int = 48
+
+    tactile_keys: list[str] = field(
+        default_factory=lambda: ["observation.tactile.left", "observation.tactile.right"]
+    )
+    tactile_background_keys: list[str] | None = None
+    tactile_size: int = 224
+    tactile_mean: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    tactile_std: tuple[float, float, float] = (0.1, 0.1, 0.1)
+    audio_waveform_key: str = "observation.audio.waveform"
+    audio_mel_key: str = "observation.audio.mel"
+    audio_valid_key: str = "observation.audio.valid"
+    audio_sample_rate: int = 44_100
+    audio_n_fft: int = 2048
+    audio_hop_length: int | None = None
+    audio_n_mels: int = 128
+    audio_frames: int = 128
+    optional_sensors: list[str] = field(default_factory=list)
+
+    tactile_encoder: str = "vit_small_patch16_224"
+    tactile_encoder_width: int | None = None
+    tactile_encoder_depth: int | None = None
+    tactile_checkpoint: str | None = None
+    freeze_tactile_encoder: bool = False
+    tactile_tokens_per_sensor: int = 1
+    audio_encoder_layers: tuple[int, ...] = (2, 2, 2, 2)
+    audio_encoder_channels: tuple[int, ...] = (256, 512, 1024, 2048)
+    audio_encoder_groups: int = 32
+    audio_tokens: int = 16
+
+    num_readout_tokens: int = 24
+    pooling_heads: int = 8
+    contrastive_dim: int = 512
+    contrastive_temperature_init: float = 1.0
+    generative_width: int = 256
+    generative_layers: int = 2
+    generative_heads: int = 4
+    max_description_length: int = 24
+    generative_combinations_per_step: int = 7
+    beta: float = 1.0
+    lambda_: float = 1.0
+    rephrase_prob: float = 0.5
+    sample_instructions: bool = True
+    language_table_path: str | None = None
+
+    optimizer_lr: float = 3e-4
+    optimizer_betas: tuple[float, float] = (0.9, 0.95)
+    optimizer_eps: float = 1e-8
+    optimizer_weight_decay: float = 0.01
+    optimizer_grad_clip_norm: float = 1.0
+    scheduler_warmup_steps: int = 2_000
+    scheduler_decay_steps: int = 50_000
+    scheduler_decay_lr: float = 3e-6
+
+    # Features routed to the FuSe encoders, filled by `validate_features` from `input_features`.
+    sensor_features: dict[str, PolicyFeature] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.n_action_steps > self.chunk_size:
+            raise ValueError(
+                f"n_action_steps ({self.n_action_steps}) must be <= chunk_size ({self.chunk_size})"
+            )
+        unknown = set(self.optional_sensors) - set(SENSOR_NAMES)
+        if unknown:
+            raise ValueError(f"optional_sensors: expected names from {SENSOR_NAMES}, found {sorted(unknown)}")
+        root = round(self.audio_tokens**0.5)
+        if root * root != self.audio_tokens:
+            raise ValueError(f"audio_tokens must be a square number, found {self.audio_tokens}")
+        if self.tactile_background_keys is not None and self.tactile_background_keys and len(
+            self.tactile_background_keys
+        ) != len(self.tactile_keys):
+            raise ValueError(
+                f"tactile_background_keys: expected one per tactile key ({len(self.tactile_keys)}), "
+                f"found {len(self.tactile_background_keys)}"
+            )
+        if not 1 <= self.generative_combinations_per_step <= 7:
+            raise ValueError(
+                f"generative_combinations_per_step must be in 1..7, found {self.generative_combinations_per_step}"
+            )
+
+    @property
+    def background_keys(self) -> list[str]:
+        """The background key of each tactile key (empty when subtraction is disabled)."""
+        if self.tactile_background_keys is None:
+            return [f"{key}_background" for key in self.tactile_keys]
+        return list(self.tactile_background_keys)
+
+    @property
+    def sensor_keys(self) -> set[str]:
+        return {
+            *self.tactile_keys,
+            *self.background_keys,
+            self.audio_waveform_key,
+            self.audio_mel_key,
+            self.audio_valid_key,
+        }
+
+    @property
+    def camera_keys(self) -> list[str]:
+        return [k for k, ft in self.input_features.items() if ft.type is FeatureType.VISUAL]
+
+    @property
+    def has_tactile(self) -> bool:
+        return any(k in self.sensor_features for k in self.tactile_keys) or "tactile" in self.optional_sensors
+
+    @property
+    def has_audio(self) -> bool:
+        keys = (self.audio_waveform_key, self.audio_mel_key)
+        return any(k in self.sensor_features for k in keys) or "audio" in self.optional_sensors
+
+    def validate_features(self) -> None:
+        """Routes features by key: FuSe sensors out of `input_features` into `sensor_features`.
+
+        After this, `input_features` holds only what the backbone and LeRobot's normaliser should see
+        (cameras and state), so neither tactile frames nor audio are ever normalised as state.
+        Idempotent: a loaded checkpoint has already been routed.
+        """
+        kept, ignored = {}, []
+        for key, feature in self.input_features.items():
+            if key in self.sensor_keys:
+                self.sensor_features[key] = feature
+            elif feature.type is FeatureType.VISUAL or key == OBS_STATE:
+                kept[key] = feature
+            else:
+                ignored.append(key)
+        if ignored:
+            logging.info("FuSe ignores data set features it has no encoder for: %s", ", ".join(ignored))
+        self.input_features = kept
+        if not self.camera_keys:
+            raise ValueError(
+                f"FuSe needs at least one camera (a VISUAL feature that is not a tactile key); input features "
+                f"after routing: {sorted(kept)}"
+            )
+        if OBS_STATE not in kept:
+            raise ValueError(f"FuSe needs '{OBS_STATE}' among the input features, found {sorted(kept)}")
+        if ACTION not in self.output_features:
+            raise ValueError(f"FuSe needs '{ACTION}' among the output features, found {sorted(self.output_features)}")
+        if not (self.has_tactile or self.has_audio):
+            raise ValueError(
+                f"FuSe found none of its sensors among the features: expected some of "
+                f"{sorted(self.sensor_keys)}; found {sorted(self.sensor_features) or 'none'}"
+            )
+        for key in self.tactile_keys:
+            if key not in self.sensor_features and "tactile" not in self.optional_sensors:
+                raise ValueError(
+                    f"tactile key '{key}' is not among the data set features (add 'tactile' to "
+                    f"optional_sensors if some data has no touch)"
+                )
+
+    def get_optimizer_preset(self) -> AdamWConfig:
+        return AdamWConfig(
+            lr=self.optimizer_lr,
+            betas=self.optimizer_betas,
+            eps=self.optimizer_eps,
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
+
+    def get_scheduler_preset(self) -> CosineDecayWithWarmupSchedulerConfig:
+        return CosineDecayWithWarmupSchedulerConfig(
+            peak_lr=self.optimizer_lr,
+            decay_lr=self.scheduler_decay_lr,
+            num_warmup_steps=self.scheduler_warmup_steps,
+            num_decay_steps=self.scheduler_decay_steps,
+        )
+
+    @property
+    def observation_delta_indices(self) -> list[int]:
+        return [0]
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        return list(range(self.chunk_size))
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None

@@ -1,0 +1,345 @@
+"""FusePolicy: a pretrained backbone that also sees touch and sound, grounded by FuSe's auxiliary losses.
+
+`FusePolicy` is LeRobot's glue (loss dict, action queue, checkpoint loading); `FuseModel` holds the
+FuSe modules: the sensor encoders (`encoders.py`), the language readouts (`readouts.py`), the two
+auxiliary heads (`contrastive.py`, `generative.py`) and the backbone adapter (`backbones/`), with the
+attention rules of `attention.py`. One training step runs the action pass and, batched together into
+one trunk call, the contrastive pass (all sensors, no language) and the generative passes (one per
+sensor combination, the others masked, no language).
+"""
+
+from __future__ import annotations
+
+import logging
+import random
+from collections import deque
+
+import torch
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
+from torch import Tensor, nn
+
+from lerobot_fuse.attention import Role, TokenGroup
+from lerobot_fuse.backbones import make_backbone
+from lerobot_fuse.contrastive import ContrastiveHead
+from lerobot_fuse.encoders import AudioEncoder, TactileEncoder
+from lerobot_fuse.generative import COMBINATIONS, DescriptionDecoder, combination_index
+from lerobot_fuse.language import COMMAND_INDEX
+from lerobot_fuse.policy.configuration_fuse import FuseConfig
+from lerobot_fuse.policy.processor_fuse import COMMAND_MASK, COMMAND_TOKENS, COMMAND_VALID
+from lerobot_fuse.readouts import AttentionPooling, LanguageReadouts
+
+# The 8 instruction types of the contrastive loss: every command but the unused index 1.
+CONTRASTIVE_COMMANDS = [0, 2, 3, 4, 5, 6, 7, 8]
+
+
+def _require(batch: dict[str, Tensor], key: str, what: str) -> Tensor:
+    if key not in batch:
+        raise KeyError(f"batch lacks '{key}' ({what}); keys present: {sorted(batch)}")
+    return batch[key]
+
+
+def _check_sensor(key: str, x: Tensor, expected: tuple[int, ...]) -> None:
+    if tuple(x.shape[1:]) != expected:
+        raise ValueError(f"'{key}': expected shape (B, {', '.join(map(str, expected))}), found {tuple(x.shape)}")
+    if not x.is_floating_point():
+        raise ValueError(f"'{key}': expected a float tensor, found {x.dtype}")
+    if not torch.isfinite(x).all():
+        raise ValueError(f"'{key}' contains NaN or inf values")
+
+
+class FuseModel(nn.Module):
+    """The FuSe network around a backbone."""
+
+    def __init__(self, config: FuseConfig):
+        super().__init__()
+        self.config = config
+        self.backbone = make_backbone(config)
+        width = self.backbone.width
+        self.tactile_encoder = (
+            TactileEncoder(
+                out_dim=width,
+                num_sensors=len(config.tactile_keys),
+                model_name=config.tactile_encoder,
+                image_size=config.tactile_size,
+                tokens_per_sensor=config.tactile_tokens_per_sensor,
+                width=config.tactile_encoder_width,
+                depth=config.tactile_encoder_depth,
+                checkpoint=config.tactile_checkpoint,
+                freeze=config.freeze_tactile_encoder,
+            )
+            if config.has_tactile
+            else None
+        )
+        self.audio_encoder = (
+            AudioEncoder(
+                out_dim=width,
+                num_tokens=config.audio_tokens,
+                layers=tuple(config.audio_encoder_layers),
+                channels=tuple(config.audio_encoder_channels),
+                groups=config.audio_encoder_groups,
+            )
+            if config.has_audio
+            else None
+        )
+        self.readouts = LanguageReadouts(config.num_readout_tokens, width)
+        pooling = AttentionPooling(width, config.pooling_heads)
+        self.contrastive = ContrastiveHead(width, config.contrastive_dim, pooling, config.contrastive_temperature_init)
+        tokenizer = self.backbone.tokenizer
+        self.decoder = DescriptionDecoder(
+            vocab_size=len(tokenizer),
+            context_dim=width,
+            width=config.generative_width,
+            num_layers=config.generative_layers,
+            num_heads=config.generative_heads,
+            max_length=config.max_description_length,
+            eos_token_id=tokenizer.eos_token_id if tokenizer.eos_token_id is not None else tokenizer.pad_token_id,
+        )
+        self._rng = random.Random(0)
+
+    # --- observation tokens -------------------------------------------------------------------
+    def sensor_groups(self, batch: dict[str, Tensor]) -> dict[str, TokenGroup]:
+        """Tactile and audio token groups; absent optional sensors and invalid audio are masked."""
+        config = self.config
+        batch_size = batch[OBS_STATE].shape[0]
+        device = batch[OBS_STATE].device
+        groups = {}
+        if self.tactile_encoder is not None:
+            size = config.tactile_size
+            frames, present = [], []
+            for key in config.tactile_keys:
+                if key in batch:
+                    image = batch[key][:, -1] if batch[key].ndim == 5 else batch[key]
+                    _check_sensor(key, image, (3, size, size))
+                    frames.append(image)
+                    present.append(torch.ones(batch_size, dtype=torch.bool, device=device))
+                elif "tactile" in config.optional_sensors:
+                    frames.append(torch.zeros(batch_size, 3, size, size, device=device))
+                    present.append(torch.zeros(batch_size, dtype=torch.bool, device=device))
+                else:
+                    _require(batch, key, f"a required tactile image (B, 3, {size}, {size}) after preprocessing")
+            tokens = self.tactile_encoder(torch.stack(frames, dim=1))
+            mask = torch.stack(present, dim=1).repeat_interleave(config.tactile_tokens_per_sensor, dim=1)
+            groups["tactile"] = TokenGroup("tactile", Role.CONTEXT, tokens, mask)
+        if self.audio_encoder is not None:
+            key = config.audio_mel_key
+            expected = (config.audio_n_mels, config.audio_frames)
+            if key in batch:
+                mel = batch[key]
+                _check_sensor(key, mel, expected)
+                present = torch.ones(batch_size, dtype=torch.bool, device=device)
+                if config.audio_valid_key in batch:
+                    valid = batch[config.audio_valid_key].reshape(batch_size, -1)[:, -1]
+                    present = present & (valid > 0.5)
+            elif "audio" in config.optional_sensors:
+                mel = torch.full((batch_size, *expected), -1.0, device=device)
+                present = torch.zeros(batch_size, dtype=torch.bool, device=device)
+            else:
+                _require(
+                    batch, key,
+                    f"the required audio spectrogram (B, {expected[0]}, {expected[1]}), made by the preprocessor "
+                    f"from '{config.audio_waveform_key}'",
+                )
+            tokens = self.audio_encoder(mel)
+            groups["audio"] = TokenGroup("audio", Role.CONTEXT, tokens, present[:, None].expand(-1, tokens.shape[1]))
+        return groups
+
+    def observation_groups(self, batch: dict[str, Tensor]) -> tuple[list[TokenGroup], dict[str, TokenGroup], TokenGroup]:
+        cameras = self.backbone.camera_groups(batch)
+        return cameras, self.sensor_groups(batch), self.backbone.state_group(batch)
+
+    def action_prefix(self, batch: dict[str, Tensor]) -> list[TokenGroup]:
+        cameras, sensors, state = self.observation_groups(batch)
+        tokens = _require(batch, OBS_LANGUAGE_TOKENS, "the tokenised instruction")
+        mask = _require(batch, OBS_LANGUAGE_ATTENTION_MASK, "the instruction's attention mask")
+        language = self.backbone.language_group(tokens, mask)
+        return [*cameras, language, *sensors.values(), state]
+
+    # --- auxiliary passes ---------------------------------------------------------------------
+    def readout_outputs(
+        self, cameras: list[TokenGroup], sensors: dict[str, TokenGroup], state: TokenGroup, passes: list[frozenset[str]]
+    ) -> Tensor:
+        """Readout outputs (P, B, R, D) of one trunk call holding P no-language passes.
+
+        Each pass shows only the sensors it names ("visual" = the cameras); the rest are masked.
+        """
+        batch_size = state.tokens.shape[0]
+        readouts = self.readouts.group(batch_size)
+        merged = []
+        named = [("visual", g) for g in cameras] + list(sensors.items()) + [(None, state), (None, readouts)]
+        for sensor, group in named:
+            masks = [
+                group.mask & (sensor is None or sensor in shown)
+                for shown in passes
+            ]
+            merged.append(
+                TokenGroup(group.name, group.role, group.tokens.repeat(len(passes), 1, 1), torch.cat(masks, dim=0))
+            )
+        outputs = self.backbone.encode(merged)[:, -readouts.tokens.shape[1] :]
+        return outputs.reshape(len(passes), batch_size, *outputs.shape[1:])
+
+    def auxiliary_losses(
+        self, batch: dict[str, Tensor], cameras: list[TokenGroup], sensors: dict[str, TokenGroup], state: TokenGroup
+    ) -> tuple[Tensor, Tensor]:
+        config = self.config
+        tokens = _require(batch, COMMAND_TOKENS, "the modal commands, tokenised by the FuSe language step")
+        token_mask = _require(batch, COMMAND_MASK, "the modal commands' attention mask")
+        valid = _require(batch, COMMAND_VALID, "the modal commands' validity bits")
+        combos = list(COMBINATIONS)
+        if config.generative_combinations_per_step < len(combos):
+            combos = self._rng.sample(combos, config.generative_combinations_per_step)
+        everything = frozenset(("visual", "tactile", "audio"))
+        passes = ([everything] if config.lambda_ > 0 else []) + (combos if config.beta > 0 else [])
+        outputs = self.readout_outputs(cameras, sensors, state, passes)
+        zero = outputs.sum() * 0.0
+        contrastive, generative = zero, zero
+        if config.lambda_ > 0:
+            observation = self.contrastive.embed_observation(outputs[0])
+            command_tokens = tokens[:, CONTRASTIVE_COMMANDS]
+            features = self.backbone.text_features(command_tokens.flatten(0, 1))
+            language = self.contrastive.embed_language(features, token_mask[:, CONTRASTIVE_COMMANDS].flatten(0, 1))
+            language = language.reshape(*command_tokens.shape[:2], -1)
+            contrastive = self.contrastive.loss(observation, language, valid[:, CONTRASTIVE_COMMANDS])
+        if config.beta > 0:
+            generative_outputs = outputs[1:] if config.lambda_ > 0 else outputs
+            command = [COMMAND_INDEX[c] for c in combos]
+            batch_size = tokens.shape[0]
+            modality = torch.tensor(
+                [COMBINATIONS.index(c) for c in combos], device=tokens.device
+            ).repeat_interleave(batch_size)
+            generative = self.decoder.loss(
+                generative_outputs.flatten(0, 1),
+                modality,
+                tokens[:, command].transpose(0, 1).flatten(0, 1),
+                token_mask[:, command].transpose(0, 1).flatten(0, 1),
+                valid[:, command].transpose(0, 1).flatten(),
+            )
+        return contrastive, generative
+
+    def forward(self, batch: dict[str, Tensor], noise: Tensor | None = None, time: Tensor | None = None) -> dict:
+        """Training losses: the per-element action loss and the two auxiliary losses."""
+        cameras, sensors, state = self.observation_groups(batch)
+        language = self.backbone.language_group(
+            _require(batch, OBS_LANGUAGE_TOKENS, "the tokenised instruction"),
+            _require(batch, OBS_LANGUAGE_ATTENTION_MASK, "the instruction's attention mask"),
+        )
+        actions = _require(batch, ACTION, "the action chunk")
+        action_losses = self.backbone.action_loss(
+            [*cameras, language, *sensors.values(), state], actions, noise=noise, time=time
+        )
+        contrastive = generative = action_losses.sum() * 0.0
+        if self.config.beta > 0 or self.config.lambda_ > 0:
+            contrastive, generative = self.auxiliary_losses(batch, cameras, sensors, state)
+        return {"action_losses": action_losses, "contrastive": contrastive, "generative": generative}
+
+    @torch.no_grad()
+    def describe(self, batch: dict[str, Tensor], sensors: tuple[str, ...], max_length: int | None = None) -> list[str]:
+        cameras, sensor_groups, state = self.observation_groups(batch)
+        combo = COMBINATIONS[combination_index(sensors)]
+        outputs = self.readout_outputs(cameras, sensor_groups, state, [combo])[0]
+        modality = torch.full((outputs.shape[0],), COMBINATIONS.index(combo), device=outputs.device)
+        ids = self.decoder.generate(outputs, modality, max_length)
+        return [self.backbone.tokenizer.decode(row, skip_special_tokens=True).strip() for row in ids]
+
+
+class FusePolicy(PreTrainedPolicy):
+    """LeRobot policy wrapper of `FuseModel` (``--policy.type=fuse``)."""
+
+    config_class = FuseConfig
+    name = "fuse"
+
+    def __init__(self, config: FuseConfig, **kwargs):
+        """Builds the model and, when `config.load_backbone_weights`, loads the backbone checkpoint.
+
+        Args:
+            config: The FuSe config.
+            **kwargs: `dataset_stats` and `dataset_meta` passed by LeRobot's factory (unused here: the
+                processors normalise, and the language table is read by the preprocessor).
+        """
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        self.model = FuseModel(config)
+        if config.load_backbone_weights and not getattr(config, "_loading_checkpoint", False):
+            self._load_backbone()
+        self.reset()
+
+    def _load_backbone(self) -> None:
+        report = self.model.backbone.load_pretrained_weights()
+        backbone_names = {f"backbone.{k}" for k in report["loaded"]}
+        new = sorted({n.split(".")[0] for n, _ in self.model.named_parameters() if n not in backbone_names})
+        logging.info(
+            "FuSe: %d backbone tensors loaded from %s; missing in checkpoint: %s; unexpected: %s; shape "
+            "mismatch (left random): %s; new modules (random init): %s",
+            len(report["loaded"]), self.config.backbone_path, report["missing"] or "none",
+            report["unexpected"] or "none", report["mismatched"] or "none", ", ".join(new),
+        )
+        self.backbone_load_report = report
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path, *, config: FuseConfig | None = None, **kwargs):
+        """Loads a FuSe checkpoint; its weights include the backbone's, so the backbone is not reloaded."""
+        if config is None:
+            config = FuseConfig.from_pretrained(
+                pretrained_name_or_path,
+                **{k: kwargs[k] for k in ("force_download", "resume_download", "proxies", "token",
+                                          "cache_dir", "local_files_only", "revision") if k in kwargs},
+            )
+        config._loading_checkpoint = True
+        try:
+            return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
+        finally:
+            config._loading_checkpoint = False
+
+    def get_optim_params(self):
+        return [p for p in self.parameters() if p.requires_grad]
+
+    def reset(self) -> None:
+        self._action_queue: deque[Tensor] = deque(maxlen=self.config.n_action_steps)
+
+    def forward(self, batch: dict[str, Tensor], noise: Tensor | None = None, time: Tensor | None = None):
+        """Training loss: ``bc + beta * generative + lambda * contrastive``, each part logged."""
+        out = self.model(batch, noise=noise, time=time)
+        losses = out["action_losses"]
+        is_pad = batch.get("action_is_pad")
+        if is_pad is None:
+            bc = losses.mean()
+        else:
+            keep = (~is_pad.bool()).unsqueeze(-1).float()
+            bc = (losses * keep).sum() / (keep.sum() * losses.shape[-1]).clamp_min(1.0)
+        loss = bc + self.config.beta * out["generative"] + self.config.lambda_ * out["contrastive"]
+        info = {
+            "loss_bc": bc.item(),
+            "loss_generative": out["generative"].item(),
+            "loss_contrastive": out["contrastive"].item(),
+            "contrastive_temperature": self.model.contrastive.temperature.item(),
+        }
+        return loss, info
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
+        self.eval()
+        actions = self.model.backbone.sample_actions(self.model.action_prefix(batch), noise=noise)
+        return actions[:, :, : self.config.action_feature.shape[0]]
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
+        self.eval()
+        if not self._action_queue:
+            chunk = self.predict_action_chunk(batch, noise=noise)
+            self._action_queue.extend(chunk.transpose(0, 1)[: self.config.n_action_steps])
+        return self._action_queue.popleft()
+
+    @torch.no_grad()
+    def describe(
+        self, observation: dict[str, Tensor], sensors: tuple[str, ...] = ("tactile",), max_length: int | None = None
+    ) -> list[str]:
+        """Describes in words what the chosen sensors perceive (greedy decoding), one string per sample.
+
+        Args:
+            observation: A preprocessed batch (the output of the FuSe preprocessor), as for `select_action`.
+            sensors: A non-empty subset of ("visual", "tactile", "audio"); the others are masked.
+            max_length: Token limit (at most `max_description_length`).
+        """
+        self.eval()
+        return self.model.describe(observation, tuple(sensors), max_length)

@@ -1,0 +1,331 @@
+"""Pre- and post-processing pipelines of the FuSe policy, and FuSe's own processor steps.
+
+Preprocessing: rename, batch dim, FuSe language (instruction sampling and the modal commands), newline,
+tokenisation of the instruction, device, normalisation of state and action only, tactile background
+subtraction and resize, audio waveform to log-mel. Postprocessing: unnormalise, to CPU.
+"""
+
+from __future__ import annotations
+
+import logging
+import random
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from lerobot.configs import PipelineFeatureType, PolicyFeature
+from lerobot.processor import (
+    NewLineTaskProcessorStep,
+    PolicyAction,
+    PolicyProcessorPipeline,
+    ProcessorStep,
+    ProcessorStepRegistry,
+    TokenizerProcessorStep,
+    TransitionKey,
+    make_default_policy_processor_steps,
+    make_policy_processor_pipelines,
+)
+
+from torch import Tensor
+
+from lerobot_fuse.encoders import LogMelSpectrogram, background_subtract
+from lerobot_fuse.language import LanguageTable, sample_instruction
+from lerobot_fuse.policy.configuration_fuse import FuseConfig
+
+COMMAND_TOKENS = "observation.language.fuse_command_tokens"
+COMMAND_MASK = "observation.language.fuse_command_attention_mask"
+COMMAND_VALID = "observation.language.fuse_command_valid"
+COMMAND_INDEX_KEY = "observation.language.fuse_instruction_index"
+
+
+def _last_frame(x: Tensor, ndim: int) -> Tensor:
+    """Drops a leading observation-history axis (LeRobot adds one of length n_obs_steps)."""
+    return x[:, -1] if x.ndim == ndim + 1 else x
+
+
+def _check_finite(key: str, x: Tensor) -> None:
+    if not torch.isfinite(x).all():
+        raise ValueError(f"'{key}' contains NaN or inf values")
+
+
+@ProcessorStepRegistry.register(name="fuse_language_processor")
+@dataclass
+class FuseLanguageProcessorStep(ProcessorStep):
+    """Looks each frame's task up in the language table; in training, samples its instruction.
+
+    A transition that carries actions is a training (or offline evaluation) transition: its `task` is
+    replaced by a command drawn uniformly from the task's valid modal commands (rephrased with
+    probability `rephrase_prob`), and the 9 modal commands are tokenised for the auxiliary losses. A
+    transition without actions (acting in an environment) keeps its instruction as given.
+
+    Attributes:
+        language_table: The `fuse_language.json` contents (saved with the checkpoint).
+        tokenizer_name: The backbone tokenizer used for the modal commands.
+        max_length: Token budget of a command.
+        rephrase_prob: Probability of replacing the sampled command by a rephrasing.
+        sample_instructions: Whether to sample at all (False keeps the simple instruction).
+        seed: Seed of the sampler.
+    """
+
+    language_table: dict = field(default_factory=dict)
+    tokenizer_name: str | None = None
+    max_length: int = 24
+    rephrase_prob: float = 0.5
+    sample_instructions: bool = True
+    seed: int = 0
+    _table: LanguageTable = field(init=False, repr=False)
+    _tokenizer: Any = field(default=None, init=False, repr=False)
+    _rng: random.Random = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._table = LanguageTable.from_dict(self.language_table) if self.language_table else LanguageTable()
+        self._rng = random.Random(self.seed)
+
+    @property
+    def tokenizer(self):
+        if self._tokenizer is None:
+            from transformers import AutoTokenizer
+
+            self._tokenizer = AutoTokenizer.from_pretrained(self.tokenizer_name)
+        return self._tokenizer
+
+    def __call__(self, transition: dict) -> dict:
+        complementary = dict(transition.get(TransitionKey.COMPLEMENTARY_DATA) or {})
+        task = complementary.get("task")
+        if task is None or transition.get(TransitionKey.ACTION) is None:
+            return transition
+        tasks = [task] if isinstance(task, str) else list(task)
+        entries = [self._table.entry(t.rstrip("\n")) for t in tasks]
+        indices = [0] * len(tasks)
+        if self.sample_instructions:
+            drawn = [sample_instruction(e, self._rng, self.rephrase_prob) for e in entries]
+            indices = [i for i, _ in drawn]
+            tasks = [text for _, text in drawn]
+        complementary["task"] = tasks[0] if isinstance(task, str) else tasks
+        commands = [c for e in entries for c in e.commands]
+        encoded = self.tokenizer(
+            commands,
+            padding="max_length",
+            truncation=True,
+            max_length=self.max_length,
+            add_special_tokens=False,
+            return_tensors="pt",
+        )
+        batch, count = len(entries), len(entries[0].commands)
+        observation = dict(transition.get(TransitionKey.OBSERVATION) or {})
+        observation[COMMAND_TOKENS] = encoded["input_ids"].reshape(batch, count, -1)
+        observation[COMMAND_MASK] = encoded["attention_mask"].bool().reshape(batch, count, -1)
+        observation[COMMAND_VALID] = torch.tensor([e.valid for e in entries], dtype=torch.bool)
+        observation[COMMAND_INDEX_KEY] = torch.tensor(indices, dtype=torch.long)
+        if isinstance(task, str):  # unbatched: keep the batch dimension out, as other steps do
+            for key in (COMMAND_TOKENS, COMMAND_MASK, COMMAND_VALID, COMMAND_INDEX_KEY):
+                observation[key] = observation[key][0]
+        new = dict(transition)
+        new[TransitionKey.COMPLEMENTARY_DATA] = complementary
+        new[TransitionKey.OBSERVATION] = observation
+        return new
+
+    def get_config(self) -> dict[str, Any]:
+        return {
+            "language_table": self._table.to_dict() if len(self._table) else {},
+            "tokenizer_name": self.tokenizer_name,
+            "max_length": self.max_length,
+            "rephrase_prob": self.rephrase_prob,
+            "sample_instructions": self.sample_instructions,
+            "seed": self.seed,
+        }
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        return features
+
+
+@ProcessorStepRegistry.register(name="fuse_tactile_processor")
+@dataclass
+class FuseTactileProcessorStep(ProcessorStep):
+    """Resizes each tactile frame and its background to `size`, subtracts, normalises per channel.
+
+    The result replaces the tactile key: (B, 3, size, size). Absent keys are left to the policy (which
+    masks an optional sensor and rejects a missing required one).
+    """
+
+    tactile_keys: list[str] = field(default_factory=list)
+    background_keys: list[str] = field(default_factory=list)
+    size: int = 224
+    mean: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    std: tuple[float, float, float] = (0.1, 0.1, 0.1)
+
+    def __call__(self, transition: dict) -> dict:
+        observation = transition.get(TransitionKey.OBSERVATION)
+        if not observation:
+            return transition
+        observation = dict(observation)
+        backgrounds = self.background_keys or [None] * len(self.tactile_keys)
+        for key, background_key in zip(self.tactile_keys, backgrounds, strict=True):
+            if key not in observation:
+                continue
+            image = _last_frame(observation[key], 4)
+            if image.ndim != 4 or image.shape[1] != 3:
+                raise ValueError(f"'{key}': expected a (B, 3, H, W) tactile image, found {tuple(image.shape)}")
+            background = None
+            if background_key is not None:
+                if background_key not in observation:
+                    raise KeyError(
+                        f"'{background_key}' (the no-contact frame of '{key}') is missing from the batch; "
+                        f"set tactile_background_keys=[] to train without background subtraction"
+                    )
+                background = _last_frame(observation[background_key], 4)
+                if background.shape != image.shape:
+                    raise ValueError(
+                        f"'{background_key}': expected shape {tuple(image.shape)} like '{key}', "
+                        f"found {tuple(background.shape)}"
+                    )
+            difference = background_subtract(image.float(), None if background is None else background.float(), self.size)
+            mean = torch.tensor(self.mean, device=image.device).view(1, 3, 1, 1)
+            std = torch.tensor(self.std, device=image.device).view(1, 3, 1, 1)
+            observation[key] = (difference - mean) / std
+        return {**transition, TransitionKey.OBSERVATION: observation}
+
+    def get_config(self) -> dict[str, Any]:
+        return {
+            "tactile_keys": list(self.tactile_keys),
+            "background_keys": list(self.background_keys),
+            "size": self.size,
+            "mean": list(self.mean),
+            "std": list(self.std),
+        }
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        return features
+
+
+@ProcessorStepRegistry.register(name="fuse_audio_processor")
+@dataclass
+class FuseAudioProcessorStep(ProcessorStep):
+    """Turns the trailing waveform window into a log-mel spectrogram at `mel_key` (or checks a given one)."""
+
+    waveform_key: str = "observation.audio.waveform"
+    mel_key: str = "observation.audio.mel"
+    sample_rate: int = 44_100
+    n_fft: int = 2048
+    hop_length: int | None = None
+    n_mels: int = 128
+    frames: int = 128
+    _transforms: dict = field(default_factory=dict, init=False, repr=False)
+
+    def _spectrogram(self, waveform: Tensor) -> Tensor:
+        samples = waveform.shape[-1]
+        hop = self.hop_length or max(1, samples // (self.frames - 1))
+        key = (samples, hop, str(waveform.device))
+        if key not in self._transforms:
+            transform = LogMelSpectrogram(self.sample_rate, self.n_fft, hop, self.n_mels, self.frames)
+            self._transforms[key] = transform.to(waveform.device)
+        return self._transforms[key](waveform)
+
+    def __call__(self, transition: dict) -> dict:
+        observation = transition.get(TransitionKey.OBSERVATION)
+        if not observation:
+            return transition
+        observation = dict(observation)
+        if self.waveform_key in observation:
+            waveform = _last_frame(observation[self.waveform_key], 2)
+            if waveform.ndim != 2:
+                raise ValueError(f"'{self.waveform_key}': expected (B, samples), found {tuple(waveform.shape)}")
+            _check_finite(self.waveform_key, waveform)
+            observation[self.mel_key] = self._spectrogram(waveform)
+        elif self.mel_key in observation:
+            mel = _last_frame(observation[self.mel_key], 3)
+            expected = (self.n_mels, self.frames)
+            if mel.ndim != 3 or tuple(mel.shape[1:]) != expected:
+                raise ValueError(f"'{self.mel_key}': expected (B, {expected[0]}, {expected[1]}), found {tuple(mel.shape)}")
+            observation[self.mel_key] = mel.float()
+        return {**transition, TransitionKey.OBSERVATION: observation}
+
+    def get_config(self) -> dict[str, Any]:
+        return {
+            "waveform_key": self.waveform_key,
+            "mel_key": self.mel_key,
+            "sample_rate": self.sample_rate,
+            "n_fft": self.n_fft,
+            "hop_length": self.hop_length,
+            "n_mels": self.n_mels,
+            "frames": self.frames,
+        }
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        return features
+
+
+def load_language_table(config: FuseConfig) -> LanguageTable:
+    """The language table named by the config, else the one of the data set being trained on."""
+    if config.language_table_path:
+        return LanguageTable.load(config.language_table_path)
+    meta = getattr(config, "_runtime_dataset_meta", None)
+    table = LanguageTable.from_dataset_root(getattr(meta, "root", None))
+    if not len(table):
+        logging.warning(
+            "No FuSe language table (meta/fuse_language.json) found: every modal command falls back to the "
+            "simple task, so the contrastive and generative losses only see simple instructions."
+        )
+    return table
+
+
+def make_fuse_pre_post_processors(
+    config: FuseConfig,
+    dataset_stats: dict[str, dict[str, Tensor]] | None = None,
+) -> tuple[
+    PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
+    PolicyProcessorPipeline[PolicyAction, PolicyAction],
+]:
+    """Builds FuSe's preprocessor and postprocessor (LeRobot's default step names are kept).
+
+    Args:
+        config: The FuSe config (its features routed, see `FuseConfig.validate_features`).
+        dataset_stats: Statistics for normalising state and action.
+    """
+    from lerobot_fuse.backbones import tokenizer_name
+
+    if any(key in config.input_features for key in config.sensor_keys):
+        config.validate_features()
+    steps = make_default_policy_processor_steps(config, dataset_stats)
+    tokenizer = tokenizer_name(config)
+    input_steps = [
+        steps.rename_observations,
+        steps.add_batch_dim,
+        FuseLanguageProcessorStep(
+            language_table=load_language_table(config).to_dict(),
+            tokenizer_name=tokenizer,
+            max_length=config.max_description_length,
+            rephrase_prob=config.rephrase_prob,
+            sample_instructions=config.sample_instructions,
+        ),
+        NewLineTaskProcessorStep(),
+        TokenizerProcessorStep(
+            tokenizer_name=tokenizer, padding="longest", padding_side="right", max_length=config.tokenizer_max_length
+        ),
+        steps.to_device,
+        steps.normalize,
+        FuseTactileProcessorStep(
+            tactile_keys=list(config.tactile_keys),
+            background_keys=config.background_keys,
+            size=config.tactile_size,
+            mean=tuple(config.tactile_mean),
+            std=tuple(config.tactile_std),
+        ),
+        FuseAudioProcessorStep(
+            waveform_key=config.audio_waveform_key,
+            mel_key=config.audio_mel_key,
+            sample_rate=config.audio_sample_rate,
+            n_fft=config.audio_n_fft,
+            hop_length=config.audio_hop_length,
+            n_mels=config.audio_n_mels,
+            frames=config.audio_frames,
+        ),
+    ]
+    output_steps = [steps.unnormalize, steps.to_cpu]
+    return make_policy_processor_pipelines(input_steps=input_steps, output_steps=output_steps)

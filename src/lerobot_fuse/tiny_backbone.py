@@ -1,0 +1,198 @@
+"""`lerobot-fuse make-tiny-backbone`: a randomly initialised SmolVLA checkpoint that loads with no network.
+
+The directory holds a LeRobot SmolVLA policy checkpoint (``config.json``, ``model.safetensors``) and, in
+``vlm/``, the SmolVLM it points at (config, a byte-level BPE tokenizer trained here with `tokenizers`, the
+image and video processors), everything written by the libraries' own ``save_pretrained``. ``--size tiny``
+trains and acts on a CPU; ``--size base`` has the architecture of ``lerobot/smolvla_base`` (its published
+config values, random weights) for realistic benchmarks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+from lerobot_fuse.language import COMMAND_ORDER, button_commands, rephrase, template_commands
+
+VLM_SUBDIR = "vlm"
+IMAGE_SPECIAL_TOKENS = {
+    "fake_image_token": "<fake_token_around_image>",
+    "image_token": "<image>",
+    "global_image_token": "<global-img>",
+    "end_of_utterance_token": "<end_of_utterance>",
+}
+PAD_TOKEN = "<|pad|>"
+
+# Architecture values. `base` follows lerobot/smolvla_base (SmolVLM2-500M-Video-Instruct, 16 VLM layers).
+SIZES: dict[str, dict] = {
+    "tiny": {
+        "text": dict(
+            hidden_size=64, intermediate_size=128, num_hidden_layers=4, num_attention_heads=4,
+            num_key_value_heads=2, head_dim=16, max_position_embeddings=512,
+        ),
+        "vision": dict(
+            hidden_size=32, intermediate_size=64, num_hidden_layers=2, num_attention_heads=2,
+            image_size=64, patch_size=16,
+        ),
+        "scale_factor": 2,
+        "vocab_size": 1024,
+        "smolvla": dict(num_vlm_layers=4, resize_imgs_with_padding=(64, 64), chunk_size=4, n_action_steps=4),
+    },
+    "base": {
+        "text": dict(
+            hidden_size=960, intermediate_size=2560, num_hidden_layers=32, num_attention_heads=15,
+            num_key_value_heads=5, head_dim=64, max_position_embeddings=8192, rope_theta=100000.0,
+        ),
+        "vision": dict(
+            hidden_size=768, intermediate_size=3072, num_hidden_layers=12, num_attention_heads=12,
+            image_size=512, patch_size=16,
+        ),
+        "scale_factor": 4,
+        "vocab_size": 49280,
+        "smolvla": dict(num_vlm_layers=16, resize_imgs_with_padding=(512, 512), chunk_size=50, n_action_steps=50),
+    },
+}
+
+
+def _tokenizer_corpus() -> list[str]:
+    """Sentences covering the project's instruction vocabulary, so the tiny tokenizer splits them sensibly."""
+    objects = [
+        ("silver keys", "silver, large", "metallic, sharp", "jangly"),
+        ("yellow block", "yellow, rectangle", "wooden, matte", "solid"),
+        ("rubber duck", "rubbery, irregular", "rubbery", "squeaky"),
+        ("foam ball", "foam, pocked", "squishy", "quiet"),
+        ("green cloth", "green", "fibrous", None),
+        ("blue paper", "blue", "crinkly", "crinkly"),
+        ("brown shell", "brown", "spiky", None),
+        ("white rope", "white", "corded", None),
+        ("green pepper", "green", "slick", None),
+        ("green sponge", "green", "spongey", None),
+    ]
+    sentences = []
+    for name, visual, tactile, audio in objects:
+        for command in template_commands(name, visual, tactile, audio):
+            sentences += [command, *rephrase(command, 5)]
+    for color, sound in [("red", "whistling"), ("orange", "rap"), ("yellow", "barking"), ("pink", "piano"),
+                         ("green", "metal"), ("purple", "squeaking"), ("blue", None)]:
+        sentences += [c for c in button_commands(color, sound) if c]
+    sentences.append("Grab the object that has the same color as the button that plays whistling.")
+    sentences += [name.replace(",", " ") for name in COMMAND_ORDER if name]
+    return sentences
+
+
+def build_tokenizer(vocab_size: int):
+    """Trains a byte-level BPE tokenizer locally and wraps it the way SmolVLA and SmolVLM expect."""
+    from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
+    from transformers import PreTrainedTokenizerFast
+
+    specials = [PAD_TOKEN, "<|bos|>", "<|eos|>", *IMAGE_SPECIAL_TOKENS.values(), "<video>"]
+    backend = Tokenizer(models.BPE())
+    backend.pre_tokenizer = pre_tokenizers.ByteLevel(add_prefix_space=False)
+    backend.decoder = decoders.ByteLevel()
+    trainer = trainers.BpeTrainer(
+        vocab_size=vocab_size,
+        special_tokens=specials,
+        initial_alphabet=pre_tokenizers.ByteLevel.alphabet(),
+        show_progress=False,
+    )
+    backend.train_from_iterator(_tokenizer_corpus(), trainer=trainer)
+    return PreTrainedTokenizerFast(
+        tokenizer_object=backend,
+        pad_token=PAD_TOKEN,
+        bos_token="<|bos|>",
+        eos_token="<|eos|>",
+        extra_special_tokens=dict(IMAGE_SPECIAL_TOKENS),
+    )
+
+
+def build_vlm_dir(out_dir: Path, size: str = "tiny") -> Path:
+    """Writes a randomly initialised SmolVLM (config, tokenizer, processors) with `save_pretrained`."""
+    from transformers import (
+        SmolVLMConfig,
+        SmolVLMForConditionalGeneration,
+        SmolVLMImageProcessor,
+        SmolVLMProcessor,
+        SmolVLMVideoProcessor,
+    )
+
+    spec = SIZES[size]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tokenizer = build_tokenizer(spec["vocab_size"])
+    vocab_size = max(spec["vocab_size"], len(tokenizer))
+    image_size = spec["vision"]["image_size"]
+    config = SmolVLMConfig(
+        text_config=dict(model_type="llama", vocab_size=vocab_size, pad_token_id=tokenizer.pad_token_id,
+                         **spec["text"]),
+        vision_config=spec["vision"],
+        scale_factor=spec["scale_factor"],
+        image_token_id=tokenizer.convert_tokens_to_ids(IMAGE_SPECIAL_TOKENS["image_token"]),
+        pad_token_id=tokenizer.pad_token_id,
+    )
+    config.save_pretrained(out_dir)
+    if size == "tiny":
+        # Small enough to store; `base` writes only the config (SmolVLA builds random weights from it).
+        SmolVLMForConditionalGeneration(config).save_pretrained(out_dir)
+    image_seq_len = (image_size // spec["vision"]["patch_size"]) ** 2 // spec["scale_factor"] ** 2
+    size_dict = {"longest_edge": image_size}
+    processor = SmolVLMProcessor(
+        image_processor=SmolVLMImageProcessor(size=size_dict, max_image_size=size_dict, do_image_splitting=False),
+        tokenizer=tokenizer,
+        video_processor=SmolVLMVideoProcessor(size=size_dict, max_image_size=size_dict),
+        image_seq_len=image_seq_len,
+    )
+    processor.save_pretrained(out_dir)
+    return out_dir
+
+
+def make_tiny_backbone(out_dir: str | Path, size: str = "tiny", seed: int = 0) -> Path:
+    """Writes a SmolVLA policy checkpoint plus the SmolVLM directory it points at.
+
+    Args:
+        out_dir: Directory to create. The policy checkpoint goes at its top level, the VLM in `vlm/`.
+        size: "tiny" (about 0.5M parameters, CPU) or "base" (the `lerobot/smolvla_base` architecture).
+        seed: Seed of the random initialisation.
+
+    Returns:
+        The checkpoint directory, usable as FuSe's `backbone_path` or SmolVLA's `pretrained_path`.
+    """
+    import torch
+    from lerobot.configs import FeatureType, PolicyFeature
+    from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
+    from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
+
+    if size not in SIZES:
+        raise ValueError(f"--size must be one of {sorted(SIZES)}, found {size!r}")
+    out_dir = Path(out_dir)
+    vlm_dir = build_vlm_dir(out_dir / VLM_SUBDIR, size)
+    torch.manual_seed(seed)
+    image_size = SIZES[size]["vision"]["image_size"]
+    config = SmolVLAConfig(
+        vlm_model_name=str(vlm_dir.resolve()),
+        load_vlm_weights=False,
+        device="cpu",
+        push_to_hub=False,
+        input_features={
+            "observation.images.primary": PolicyFeature(FeatureType.VISUAL, (3, image_size, image_size)),
+            "observation.state": PolicyFeature(FeatureType.STATE, (8,)),
+        },
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (7,))},
+        **SIZES[size]["smolvla"],
+    )
+    policy = SmolVLAPolicy(config)
+    # The checkpoint names its VLM relative to itself so the directory can be moved or shared.
+    policy.config.vlm_model_name = VLM_SUBDIR
+    policy.save_pretrained(out_dir)
+    n_params = sum(p.numel() for p in policy.parameters())
+    logging.info("Wrote a %s SmolVLA backbone (%.2fM parameters) to %s", size, n_params / 1e6, out_dir)
+    return out_dir
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "make-tiny-backbone", help="write a random SmolVLA checkpoint (tiny or smolvla_base-sized) offline"
+    )
+    parser.add_argument("out_dir", type=Path)
+    parser.add_argument("--size", choices=sorted(SIZES), default="tiny")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.set_defaults(func=lambda args: make_tiny_backbone(args.out_dir, args.size, args.seed) and 0)
