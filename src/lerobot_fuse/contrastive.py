@@ -63,16 +63,15 @@ def clip_loss(observation: Tensor, language: Tensor, valid: Tensor, temperature:
     all_lang, _ = _gather_across_processes(lang)
     all_valid, _ = _gather_across_processes(valid.float())
     all_valid = all_valid.bool()
-    targets = torch.arange(obs.shape[0], device=obs.device) + offset
+    # Only valid local rows are scored: an invalid row's own column is blocked, so its loss is undefined.
+    rows = valid.nonzero().squeeze(1)
+    targets = rows + offset
     blocked = torch.finfo(obs.dtype).min
-    logits_o2l = (obs @ all_lang.T * temperature).masked_fill(~all_valid[None], blocked)
-    logits_l2o = (lang @ all_obs.T * temperature).masked_fill(~all_valid[None], blocked)
-    per_row = 0.5 * (
-        F.cross_entropy(logits_o2l, targets, reduction="none") + F.cross_entropy(logits_l2o, targets, reduction="none")
-    )
-    weights = valid.float()
-    return (per_row * weights).sum() / weights.sum().clamp_min(1.0)
-
+    logits_o2l = (obs[rows] @ all_lang.T * temperature).masked_fill(~all_valid[None], blocked)
+    logits_l2o = (lang[rows] @ all_obs.T * temperature).masked_fill(~all_valid[None], blocked)
+    if rows.numel() == 0:
+        return (logits_o2l.sum() + logits_l2o.sum()) * 0.0
+    return 0.5 * (F.cross_entropy(logits_o2l, targets) + F.cross_entropy(logits_l2o, targets))
 
 class ContrastiveHead(nn.Module):
     """Projections, shared pooling and temperature of the contrastive loss."""

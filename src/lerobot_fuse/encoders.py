@@ -108,8 +108,9 @@ def load_tvl_weights(model: nn.Module, checkpoint: str) -> tuple[list[str], list
 class TactileEncoder(nn.Module):
     """One ViT shared by every tactile sensor; `tokens_per_sensor` tokens per sensor.
 
-    With one token per sensor the patch tokens are mean-pooled, then LayerNorm and a linear map to the
-    backbone width. With more, that many learned queries cross-attend to the patch tokens instead.
+    The ViT is timm's, built as TVL builds it (``global_pool="avg"``) so TVL checkpoints load key for key.
+    With one token per sensor the patch tokens are mean-pooled (and the ViT's own fc_norm applied), then
+    LayerNorm and a linear map to the backbone width. With more, that many learned queries cross-attend to the patch tokens instead.
     """
 
     def __init__(
@@ -129,7 +130,7 @@ class TactileEncoder(nn.Module):
         if width is not None:
             overrides["num_heads"] = max(1, width // 64)
         self.vit = timm.create_model(
-            model_name, pretrained=False, num_classes=0, global_pool="", img_size=image_size, **overrides
+            model_name, pretrained=False, num_classes=0, global_pool="avg", img_size=image_size, **overrides
         )
         if checkpoint:
             load_tvl_weights(self.vit, checkpoint)
@@ -151,10 +152,12 @@ class TactileEncoder(nn.Module):
     def forward(self, images: Tensor) -> Tensor:
         """(B, S, 3, H, W) background-subtracted, normalised frames -> (B, S * tokens_per_sensor, out_dim)."""
         batch, sensors = images.shape[:2]
-        patches = self.vit.forward_features(images.flatten(0, 1))[:, self.vit.num_prefix_tokens :]
+        features = self.vit.forward_features(images.flatten(0, 1))
         if self.tokens_per_sensor == 1:
-            pooled = patches.mean(dim=1, keepdim=True)
+            # timm's "avg" head: mean over patch tokens, then the fc_norm TVL's checkpoints carry.
+            pooled = self.vit.forward_head(features, pre_logits=True)[:, None]
         else:
+            patches = features[:, self.vit.num_prefix_tokens :]
             queries = self.queries.expand(patches.shape[0], -1, -1)
             pooled, _ = self.readout(queries, patches, patches, need_weights=False)
         tokens = self.proj(self.norm(pooled)).reshape(batch, sensors * self.tokens_per_sensor, -1)

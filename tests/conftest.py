@@ -1,0 +1,57 @@
+"""Shared test set-up: offline, no TensorFlow import through `datasets`, tiny fixtures built once."""
+
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
+os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+# `datasets` and `transformers` import TensorFlow when it is installed (the converter's extra); the
+# policy never needs it and the import costs seconds.
+os.environ.setdefault("USE_TF", "0")
+os.environ.setdefault("USE_TORCH", "1")
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from fuse_fixtures import tiny_config, write_tiny_dataset  # noqa: E402
+
+torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
+
+
+@pytest.fixture(scope="session")
+def backbone_dir(tmp_path_factory) -> Path:
+    from lerobot_fuse.tiny_backbone import make_tiny_backbone
+
+    return make_tiny_backbone(tmp_path_factory.mktemp("tiny_backbone"))
+
+
+@pytest.fixture(scope="session")
+def dataset_root(tmp_path_factory) -> Path:
+    return write_tiny_dataset(tmp_path_factory.mktemp("data") / "fuse_tiny")
+
+
+@pytest.fixture
+def make_policy(backbone_dir):
+    """Builds a tiny FusePolicy (and its processors) with config overrides."""
+    from lerobot_fuse.policy.modeling_fuse import FusePolicy
+    from lerobot_fuse.policy.processor_fuse import make_fuse_pre_post_processors
+
+    def build(seed: int = 0, language_table_path: str | None = None, **overrides):
+        torch.manual_seed(seed)
+        config = tiny_config(backbone_dir, language_table_path=language_table_path, **overrides)
+        policy = FusePolicy(config)
+        preprocessor, postprocessor = make_fuse_pre_post_processors(config, dataset_stats=None)
+        return policy, preprocessor, postprocessor
+
+    return build
+
+
+@pytest.fixture
+def table_path(tmp_path) -> str:
+    from fuse_fixtures import language_table
+
+    return str(language_table().save(tmp_path / "fuse_language.json"))

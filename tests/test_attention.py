@@ -1,0 +1,76 @@
+"""The attention rules: masked sensors cannot influence anything, readouts are read by nobody else."""
+
+import torch
+from fuse_fixtures import TACTILE, VALID, WAVEFORM, raw_batch
+
+from lerobot_fuse.attention import Role, prefix_attention, with_action_suffix
+
+
+def test_rule_table_on_a_small_prefix():
+    roles = torch.tensor([Role.CONTEXT, Role.CONTEXT, Role.STATE, Role.READOUT])
+    visible = torch.tensor([[True, False, True, True]])
+    expected = torch.tensor(
+        [
+            [1, 0, 0, 0],  # context: visible context only
+            [1, 1, 0, 0],  # an invisible token still sees context (and itself); nobody sees it
+            [1, 0, 1, 0],  # state: context and itself
+            [1, 0, 1, 1],  # readout: everything visible
+        ],
+        dtype=torch.bool,
+    )
+    assert torch.equal(prefix_attention(visible, roles)[0], expected)
+    full = with_action_suffix(prefix_attention(visible, roles), visible, roles, suffix_len=2)
+    assert torch.equal(full[0, 4:], torch.tensor([[1, 0, 1, 0, 1, 0], [1, 0, 1, 0, 1, 1]], dtype=torch.bool))
+    assert not full[0, :4, 4:].any()  # the prefix never attends to actions
+
+
+def _actions(policy, batch):
+    torch.manual_seed(123)
+    noise = torch.randn(batch["observation.state"].shape[0], policy.config.chunk_size, 7)
+    return policy.predict_action_chunk(batch, noise=noise)
+
+
+def test_masked_audio_cannot_change_actions(make_policy):
+    policy, pre, _ = make_policy(optional_sensors=["audio"])
+    base = raw_batch(2)
+    base.pop("action"), base.pop("action_is_pad")
+    silent = {**base, VALID: torch.zeros(2, 1)}
+    other = {**silent, WAVEFORM: torch.randn(2, base[WAVEFORM].shape[1])}
+    first, second = _actions(policy, pre(dict(silent))), _actions(policy, pre(dict(other)))
+    assert torch.equal(first, second)
+    # With the microphone valid, the same change does reach the actions (so the check above can fail).
+    heard = _actions(policy, pre({**base}))
+    heard_other = _actions(policy, pre({**base, WAVEFORM: other[WAVEFORM]}))
+    assert not torch.equal(heard, heard_other)
+
+
+def test_generative_pass_ignores_masked_sensors(make_policy):
+    policy, pre, _ = make_policy()
+    model = policy.model.eval()
+    batch = pre(raw_batch(2))
+    changed = dict(batch)
+    for key in TACTILE:
+        changed[key] = torch.randn_like(batch[key])
+    with torch.no_grad():
+        visual_audio = frozenset({"visual", "audio"})
+        tactile_only = frozenset({"tactile"})
+        a = model.readout_outputs(*model.observation_groups(batch), [visual_audio, tactile_only])
+        b = model.readout_outputs(*model.observation_groups(changed), [visual_audio, tactile_only])
+    assert torch.equal(a[0], b[0])  # tactile masked: bit-identical
+    assert not torch.allclose(a[1], b[1])  # tactile shown: it matters
+
+
+def test_readouts_are_not_attended_by_observation_tokens(make_policy):
+    policy, pre, _ = make_policy()
+    model = policy.model.eval()
+    batch = pre(raw_batch(2))
+    with torch.no_grad():
+        cameras, sensors, state = model.observation_groups(batch)
+        groups = [*cameras, *sensors.values(), state, model.readouts.group(2)]
+        before = model.backbone.encode(groups)
+        model.readouts.tokens.add_(torch.randn_like(model.readouts.tokens))
+        groups[-1] = model.readouts.group(2)
+        after = model.backbone.encode(groups)
+    readouts = model.config.num_readout_tokens
+    assert torch.equal(before[:, :-readouts], after[:, :-readouts])
+    assert not torch.allclose(before[:, -readouts:], after[:, -readouts:])
