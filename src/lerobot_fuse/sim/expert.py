@@ -1,0 +1,313 @@
+"""Scripted policies: the multisensory expert that records demonstrations, and a camera-only baseline.
+
+The expert is privileged about *where* things are (it reads the scene) but decides the things the
+benchmark is about the way a policy would have to: in the bag it finds the target by touch (it
+classifies the tactile image it is given), in the two-stage button task it presses the reference button
+and recognises the sound in the microphone window; for sound-only button commands it uses the
+colour-to-sound mapping of the scene, i.e. it "has heard the buttons". The camera-only baseline for the
+bag may use everything the cameras show (the bag and its pockets) and nothing else, so it has to guess.
+
+Both are driven by a plan: a generator of waypoints (fingertip position, gripper command, extra
+steps to wait there) that may look at the latest observation between waypoints.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from lerobot_fuse.sim.audio import band_energies, sound_bank
+from lerobot_fuse.sim.env import MAX_TRANSLATION, FuseSimEnv
+from lerobot_fuse.sim.objects import BUTTON_SOUNDS, COLORS, MATERIAL_NAMES, SOUND_NAMES
+from lerobot_fuse.sim.tactile import TactileRenderer
+from lerobot_fuse.sim.tasks import Scene
+
+APPROACH_HEIGHT = 0.12
+BAG_APPROACH_HEIGHT = 0.14
+BAG_PROBE_HEIGHT = 0.015
+LIFT_TARGET = 0.2
+PRESS_HEIGHT = 0.008
+OPEN, CLOSED = 1.0, 0.0
+
+
+@dataclass
+class Waypoint:
+    """Go to `position` with the gripper at `gripper`, then stay `wait` more steps."""
+
+    position: np.ndarray
+    gripper: float
+    wait: int = 0
+
+
+def _tactile_features(image: np.ndarray, background: np.ndarray) -> np.ndarray:
+    """Shift-invariant fingerprint of a contact: per-channel 2-D spectrum magnitude plus channel means."""
+    diff = image.astype(np.float32) - background.astype(np.float32)
+    spectrum = np.abs(np.fft.fft2(diff, axes=(0, 1)))
+    spectrum = np.fft.fftshift(spectrum, axes=(0, 1))
+    features = np.concatenate([np.log1p(spectrum).ravel(), diff.mean(axis=(0, 1)) / 10.0])
+    return features / (np.linalg.norm(features) + 1e-6)
+
+
+class TactileMaterialClassifier:
+    """Nearest-centroid material classifier fitted on the simulator's own tactile renders.
+
+    Args:
+        height: Tactile image height.
+        width: Tactile image width.
+    """
+
+    def __init__(self, height: int, width: int) -> None:
+        renderer = TactileRenderer(height, width)
+        background = renderer.backgrounds[0]
+        centroids = []
+        for material in MATERIAL_NAMES:
+            samples = [
+                _tactile_features(renderer.render(material, force, u, v)[0], background)
+                for force in (0.5, 0.8, 1.0)
+                for u in (-0.6, 0.0, 0.6)
+                for v in (-0.6, 0.0, 0.6)
+            ]
+            mean = np.mean(samples, axis=0)
+            centroids.append(mean / np.linalg.norm(mean))
+        self.centroids = np.stack(centroids)
+
+    def predict(self, image: np.ndarray, background: np.ndarray) -> str | None:
+        """The material in contact, or None when the image is its background (no contact)."""
+        if np.array_equal(image, background):
+            return None
+        scores = self.centroids @ _tactile_features(image, background)
+        return MATERIAL_NAMES[int(np.argmax(scores))]
+
+
+class SoundClassifier:
+    """Nearest-centroid sound classifier on band energies, fitted on the simulator's sound bank.
+
+    Args:
+        sample_rate: The microphone's sample rate.
+        sounds: The candidate sounds.
+    """
+
+    def __init__(self, sample_rate: int, sounds: tuple[str, ...] = SOUND_NAMES) -> None:
+        self.sample_rate, self.sounds = sample_rate, tuple(sounds)
+        bank = sound_bank(sample_rate)
+        centroids = []
+        for sound in self.sounds:
+            features = []
+            for wave in bank[sound]:
+                for start in (0.1, 0.4):
+                    window = np.zeros(sample_rate, np.float32)
+                    i = int(start * sample_rate)
+                    n = min(len(wave), sample_rate - i)
+                    window[i : i + n] = wave[:n]
+                    features.append(self._features(window))
+            centroids.append(np.mean(features, axis=0))
+        self.centroids = np.stack(centroids)
+
+    def _features(self, waveform: np.ndarray) -> np.ndarray:
+        energies = band_energies(waveform, self.sample_rate)
+        energies = energies - energies.max()
+        return np.maximum(energies, -12.0)
+
+    def predict(self, waveform: np.ndarray) -> str | None:
+        """The sound in the window, or None for silence."""
+        if not np.any(waveform):
+            return None
+        distances = np.linalg.norm(self.centroids - self._features(waveform)[None], axis=1)
+        return self.sounds[int(np.argmin(distances))]
+
+
+class _PlanPolicy:
+    """Follows the waypoints of `_plan` with a proportional controller, optionally noisy."""
+
+    def __init__(self, seed: int = 0, noise: float = 0.0) -> None:
+        self.rng = np.random.default_rng(seed)
+        self.noise = float(noise)
+        self.env: FuseSimEnv | None = None
+        self.observation: dict | None = None
+        self._plan: Iterator[Waypoint] | None = None
+        self._waypoint: Waypoint | None = None
+
+    def reset(self, env, seed: int | None = None) -> None:
+        """Starts a new episode on `env` (a `FuseSimEnv`, wrapped or not) that has just been reset."""
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        self.env = env.unwrapped
+        if not isinstance(self.env, FuseSimEnv):
+            raise TypeError(
+                f"{type(self).__name__}.reset: expected a FuseSimEnv, found {type(self.env).__name__}"
+            )
+        self._plan = self._make_plan(self.env.scene)
+        self._waypoint = None
+
+    def _make_plan(self, scene: Scene) -> Iterator[Waypoint]:
+        raise NotImplementedError
+
+    def act(self, observation: dict) -> np.ndarray:
+        """The next action (float32 (7,)) given the latest observation."""
+        if self.env is None:
+            raise RuntimeError(f"{type(self).__name__}.act called before reset")
+        self.observation = observation
+        env = self.env
+        for _ in range(100):
+            if self._waypoint is None:
+                self._waypoint = next(self._plan, None)
+                if self._waypoint is None:  # plan finished: hold still
+                    return np.array([0, 0, 0, 0, 0, 0, env.opening], np.float32)
+            waypoint = self._waypoint
+            error = waypoint.position - env.position
+            reached = np.linalg.norm(error) < 0.003 and abs(env.opening - waypoint.gripper) < 0.05
+            if reached and waypoint.wait <= 0:
+                self._waypoint = None
+                continue
+            if reached:
+                waypoint.wait -= 1
+            translation = np.clip(error, -MAX_TRANSLATION, MAX_TRANSLATION)
+            if self.noise > 0 and np.linalg.norm(error) > 0.03:
+                translation = translation + self.rng.normal(0.0, self.noise, 3)
+            rotation = np.clip(-env.rpy, -0.3, 0.3)
+            return np.concatenate([translation, rotation, [waypoint.gripper]]).astype(np.float32)
+        raise RuntimeError("scripted plan produced 100 waypoints without moving")
+
+    # Building blocks ------------------------------------------------------------------------------
+
+    def _grasp_and_lift(self, xy: np.ndarray, grasp_z: float, approach: float) -> Iterator[Waypoint]:
+        yield Waypoint(np.array([xy[0], xy[1], approach], np.float32), OPEN)
+        yield Waypoint(np.array([xy[0], xy[1], grasp_z], np.float32), OPEN)
+        yield Waypoint(np.array([xy[0], xy[1], grasp_z], np.float32), CLOSED, wait=1)
+        yield Waypoint(np.array([xy[0], xy[1], LIFT_TARGET], np.float32), CLOSED, wait=5)
+
+    def _press(self, xy: np.ndarray) -> Iterator[Waypoint]:
+        yield Waypoint(np.array([xy[0], xy[1], 0.08], np.float32), CLOSED)
+        yield Waypoint(np.array([xy[0], xy[1], PRESS_HEIGHT], np.float32), CLOSED)
+        yield Waypoint(np.array([xy[0], xy[1], 0.08], np.float32), CLOSED)
+
+
+def _grasp_height(placed) -> float:
+    return float(max(0.01, placed.position[2] + placed.spec.height * 0.5))
+
+
+def resolve_button(scene: Scene, instruction: str) -> int:
+    """The button an instruction names, by colour and/or sound (the sound via the scene's mapping).
+
+    Raises:
+        ValueError: When no button, or more than one, fits.
+    """
+    text = instruction.lower()
+    colors = [c for c in COLORS if f" {c} " in text]
+    sounds = [s for s in SOUND_NAMES if f"plays {s}" in text]
+    matches = [
+        i
+        for i, b in enumerate(scene.buttons)
+        if (not colors or b.color in colors) and (not sounds or b.sound in sounds) and (colors or sounds)
+    ]
+    if len(matches) != 1:
+        raise ValueError(f"resolve_button: instruction {instruction!r} fits buttons {matches}, expected one")
+    return matches[0]
+
+
+class ScriptedExpert(_PlanPolicy):
+    """The multisensory expert of every task (see the module docstring).
+
+    Args:
+        seed: Seed of the expert's own generator (probe order, motion noise).
+        noise: Standard deviation (metres) of the noise added to long moves, for diverse demonstrations.
+    """
+
+    def __init__(self, seed: int = 0, noise: float = 0.004) -> None:
+        super().__init__(seed, noise)
+        self._touch: TactileMaterialClassifier | None = None
+        self._hearing: SoundClassifier | None = None
+        self.probes = 0
+
+    def reset(self, env, seed: int | None = None) -> None:
+        super().reset(env, seed)
+        tactile = self.env.tactile
+        if tactile is not None and (
+            self._touch is None or self._touch.centroids.shape[1] != tactile.height * tactile.width * 3 + 3
+        ):
+            self._touch = TactileMaterialClassifier(tactile.height, tactile.width)
+        if self.env.audio is not None and (
+            self._hearing is None or self._hearing.sample_rate != self.env.sample_rate
+        ):
+            self._hearing = SoundClassifier(self.env.sample_rate, BUTTON_SOUNDS)
+        self.probes = 0
+
+    def _make_plan(self, scene: Scene) -> Iterator[Waypoint]:
+        if scene.task == "tabletop":
+            placed = scene.objects[scene.target_index]
+            yield from self._grasp_and_lift(placed.position[:2], _grasp_height(placed), APPROACH_HEIGHT)
+        elif scene.task == "bag":
+            yield from self._bag_plan(scene)
+        elif scene.task == "buttons":
+            yield from self._press(scene.buttons[resolve_button(scene, scene.instruction)].position)
+        elif scene.variant == "object":
+            button = scene.buttons[resolve_button(scene, scene.instruction)]
+            yield from self._press(button.position)
+            placed = next(o for o in scene.objects if o.spec.color == button.color)
+            yield from self._grasp_and_lift(placed.position[:2], _grasp_height(placed), APPROACH_HEIGHT)
+        else:
+            yield from self._same_sound_plan(scene)
+
+    def _bag_plan(self, scene: Scene) -> Iterator[Waypoint]:
+        if self._touch is None:
+            raise RuntimeError("the bag expert finds the target by touch: the env must have sensors='all'")
+        wanted = scene.objects[scene.target_index].spec.material  # what the named object feels like
+        slots = scene.bag_slots()
+        for slot in self.rng.permutation(len(slots)):
+            xy = slots[slot]
+            yield Waypoint(np.array([xy[0], xy[1], BAG_APPROACH_HEIGHT], np.float32), OPEN)
+            yield Waypoint(np.array([xy[0], xy[1], BAG_PROBE_HEIGHT], np.float32), OPEN)
+            yield Waypoint(np.array([xy[0], xy[1], BAG_PROBE_HEIGHT], np.float32), CLOSED)
+            self.probes += 1
+            felt = self._touch.predict(
+                self.observation["tactile_left"], self.observation["tactile_left_background"]
+            )
+            if felt == wanted:
+                yield Waypoint(np.array([xy[0], xy[1], LIFT_TARGET], np.float32), CLOSED, wait=5)
+                return
+            yield Waypoint(np.array([xy[0], xy[1], BAG_PROBE_HEIGHT], np.float32), OPEN)
+            yield Waypoint(np.array([xy[0], xy[1], BAG_APPROACH_HEIGHT], np.float32), OPEN)
+
+    def _same_sound_plan(self, scene: Scene) -> Iterator[Waypoint]:
+        if self._hearing is None:
+            raise RuntimeError("the two-stage button expert listens: the env must have sensors='all'")
+        reference = scene.buttons[scene.first_button]
+        yield from self._press(reference.position)
+        heard = self._hearing.predict(self.observation["audio_waveform"])
+        coloured = [i for i in range(len(scene.buttons)) if i != scene.first_button]
+        matches = [i for i in coloured if scene.buttons[i].sound == heard] or coloured[:1]
+        yield from self._press(scene.buttons[matches[0]].position)
+
+
+class CameraOnlyBagPolicy(_PlanPolicy):
+    """Bag baseline that may only use what the cameras show: it picks a pocket at random and lifts.
+
+    Args:
+        seed: Seed of its guesses.
+    """
+
+    def _make_plan(self, scene: Scene) -> Iterator[Waypoint]:
+        if scene.task != "bag":
+            raise ValueError(f"CameraOnlyBagPolicy: 'task' must be 'bag', found {scene.task!r}")
+        slots = scene.bag_slots()
+        xy = slots[int(self.rng.integers(len(slots)))]
+        yield from self._grasp_and_lift(xy, BAG_PROBE_HEIGHT, BAG_APPROACH_HEIGHT)
+
+
+def run_episode(env, policy: _PlanPolicy, seed: int, max_steps: int | None = None) -> dict:
+    """Runs one episode of `policy` on `env` from `env.reset(seed=seed)`.
+
+    Returns:
+        A dict with the final `info`, the number of `steps`, and whether it `terminated`.
+    """
+    observation, info = env.reset(seed=seed)
+    policy.reset(env, seed=seed)
+    limit = max_steps or env.unwrapped._max_episode_steps
+    terminated = truncated = False
+    steps = 0
+    while not (terminated or truncated) and steps < limit:
+        observation, _, terminated, truncated, info = env.step(policy.act(observation))
+        steps += 1
+    return {"info": info, "steps": steps, "terminated": terminated}

@@ -1,0 +1,261 @@
+"""Records scripted-expert demonstrations of `fuse_sim` as a LeRobotDataset v3 in the FuSe schema.
+
+The multisensory variant carries every key of DESIGN section 3 that the simulator has (cameras as
+video, tactile frames and their backgrounds as lossless images, the trailing audio window, the
+microphone bit, state, action, the simple instruction as `task`) and writes `meta/fuse_language.json`.
+The vision-only variant, for pretraining a backbone on the same scenes, keeps cameras, state, action
+and the simple instruction only. Episode `i` is recorded from `env.reset(seed=seed + attempt)`, so a
+seed fixes the whole data set.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from lerobot_fuse.language import LANGUAGE_TABLE_PATH, NUM_COMMANDS, InstructionEntry, LanguageTable, rephrase
+from lerobot_fuse.sim.env import ACTION_DIM, FPS, STATE_DIM, FuseSimEnv
+from lerobot_fuse.sim.env_config import AUDIO_KEYS, TACTILE_KEYS
+from lerobot_fuse.sim.expert import ScriptedExpert
+
+STATE_NAMES = ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]
+ACTION_NAMES = ["delta_x", "delta_y", "delta_z", "delta_roll", "delta_pitch", "delta_yaw", "gripper"]
+IMAGE_NAMES = ["height", "width", "channel"]
+# Float features wider than this get their per-dimension statistics computed in one vectorised pass.
+WIDE_VECTOR_DIMS = 256
+
+
+@contextlib.contextmanager
+def fast_wide_vector_stats() -> Iterator[None]:
+    """Computes the episode statistics of wide float features (the audio window) vectorised.
+
+    LeRobot's `compute_episode_stats` estimates each dimension's quantiles with its own running
+    histogram, one Python-level pass per dimension: for an 8000-sample audio window that is about 7 s
+    per episode, 50x the cost of simulating and encoding it. Inside this context the writer's
+    `compute_episode_stats` computes the same statistics (min, max, mean, std, count and the same
+    quantile keys, exact per episode via `np.quantile`) for float features wider than
+    `WIDE_VECTOR_DIMS` and delegates every other feature to LeRobot's function. The original is
+    restored on exit.
+    """
+    from lerobot.datasets import compute_stats, dataset_writer
+
+    original = dataset_writer.compute_episode_stats
+
+    def compute(episode_data: dict, features: dict, quantile_list: list[float] | None = None) -> dict:
+        quantiles = quantile_list or compute_stats.DEFAULT_QUANTILES
+        wide = {
+            key
+            for key, data in episode_data.items()
+            if features[key]["dtype"] in ("float32", "float64")
+            and isinstance(data, np.ndarray)
+            and data.ndim == 2
+            and data.shape[1] > WIDE_VECTOR_DIMS
+        }
+        stats = original({k: v for k, v in episode_data.items() if k not in wide}, features, quantile_list)
+        for key in wide:
+            data = episode_data[key].astype(np.float64)
+            entry = {
+                "min": data.min(axis=0),
+                "max": data.max(axis=0),
+                "mean": data.mean(axis=0),
+                "std": data.std(axis=0),
+                "count": np.array([len(data)]),
+            }
+            for q, values in zip(quantiles, np.quantile(data, quantiles, axis=0), strict=True):
+                entry[f"q{int(q * 100):02d}"] = values
+            stats[key] = entry
+        return stats
+
+    dataset_writer.compute_episode_stats = compute
+    try:
+        yield
+    finally:
+        dataset_writer.compute_episode_stats = original
+
+
+@dataclass
+class RecordingSummary:
+    """What `record_dataset` wrote."""
+
+    root: Path
+    episodes: int
+    frames: int
+    failed_attempts: int
+    seconds: float
+
+    @property
+    def frames_per_second(self) -> float:
+        """Frames written per wall-clock second (simulation, expert, encoding and writing)."""
+        return self.frames / self.seconds if self.seconds > 0 else float("inf")
+
+
+def dataset_features(env: FuseSimEnv) -> dict[str, dict]:
+    """The LeRobotDataset feature specification of `env`'s recordings (the DESIGN section 3 schema)."""
+    camera = env.observation_space["pixels"]["primary"].shape
+    features: dict[str, dict] = {
+        "observation.images.primary": {"dtype": "video", "shape": camera, "names": IMAGE_NAMES},
+        "observation.images.wrist": {"dtype": "video", "shape": camera, "names": IMAGE_NAMES},
+        "observation.state": {"dtype": "float32", "shape": (STATE_DIM,), "names": STATE_NAMES},
+        "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": ACTION_NAMES},
+    }
+    if env.sensors == "all":
+        tactile = env.observation_space["tactile_left"].shape
+        for schema_key in TACTILE_KEYS.values():
+            features[schema_key] = {"dtype": "image", "shape": tactile, "names": IMAGE_NAMES}
+        features[AUDIO_KEYS["audio_waveform"]] = {
+            "dtype": "float32",
+            "shape": (env.audio.window,),
+            "names": None,
+            "info": {"sample_rate": env.sample_rate, "window_seconds": 1.0},
+        }
+        features[AUDIO_KEYS["audio_valid"]] = {"dtype": "float32", "shape": (1,), "names": None}
+    return features
+
+
+def observation_to_frame(observation: dict, action: np.ndarray, task: str) -> dict:
+    """One LeRobotDataset frame (schema keys) from an env observation and the action taken after it."""
+    frame = {
+        "observation.images.primary": observation["pixels"]["primary"],
+        "observation.images.wrist": observation["pixels"]["wrist"],
+        "observation.state": observation["agent_pos"],
+        "action": np.asarray(action, np.float32),
+        "task": task,
+    }
+    for env_key, schema_key in TACTILE_KEYS.items():
+        if env_key in observation:
+            frame[schema_key] = observation[env_key]
+    for env_key, schema_key in AUDIO_KEYS.items():
+        if env_key in observation:
+            frame[schema_key] = observation[env_key]
+    return frame
+
+
+def merge_entry(table: dict[str, InstructionEntry], entry: InstructionEntry, task: str) -> None:
+    """Adds `entry` under `task`; commands that differ between scenes of one instruction become invalid.
+
+    (With shuffled button sounds, "Push the red button." has no fixed sound command.)
+    """
+    known = table.get(task)
+    if known is None:
+        table[task] = entry
+        return
+    if known.commands == entry.commands:
+        return
+    commands = [a if a == b else "" for a, b in zip(known.commands, entry.commands, strict=True)]
+    table[task] = InstructionEntry(
+        commands=commands,
+        valid=[bool(c) for c in commands],
+        rephrasings=[rephrase(c) if c else [] for c in commands],
+    )
+
+
+def record_dataset(
+    task: str,
+    episodes: int,
+    root: str | Path,
+    repo_id: str | None = None,
+    vision_only: bool = False,
+    seed: int = 0,
+    keep_failures: bool = False,
+    vcodec: str = "h264",
+    progress: bool = True,
+    **env_kwargs,
+) -> RecordingSummary:
+    """Records `episodes` expert episodes of `task` into a new LeRobotDataset at `root`.
+
+    Args:
+        task: The simulator task.
+        episodes: How many episodes to write.
+        root: Data set directory; must not exist yet (or be empty).
+        repo_id: The data set's repo id (default `fuse_sim/<task>`).
+        vision_only: Cameras, state, action and task only.
+        seed: First episode seed; episode attempts use consecutive seeds.
+        keep_failures: Also keep episodes the expert failed (default: retry with the next seed).
+        vcodec: Camera video codec (LeRobot's `RGBEncoderConfig.vcodec`; "libsvtav1" is its default).
+        progress: Show a tqdm progress bar.
+        **env_kwargs: Further `FuseSimEnv` arguments (resolutions, sample rate, objects, ...).
+
+    Returns:
+        A `RecordingSummary`.
+    """
+    from lerobot.configs.video import RGBEncoderConfig
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from tqdm import tqdm
+
+    if episodes < 1:
+        raise ValueError(f"record_dataset: 'episodes' must be at least 1, found {episodes}")
+    root = Path(root)
+    if root.exists() and any(root.iterdir()):
+        raise FileExistsError(f"record_dataset: output directory {root} exists and is not empty")
+    if root.exists():
+        root.rmdir()  # LeRobotDataset.create makes the directory itself
+    env_kwargs.setdefault("instruction", "simple")
+    env = FuseSimEnv(task=task, sensors="vision" if vision_only else "all", **env_kwargs)
+    expert = ScriptedExpert(seed=seed)
+    dataset = LeRobotDataset.create(
+        repo_id=repo_id or f"fuse_sim/{task}{'_vision' if vision_only else ''}",
+        fps=FPS,
+        features=dataset_features(env),
+        root=root,
+        robot_type="fuse_sim_kinematic_gripper",
+        use_videos=True,
+        rgb_encoder=RGBEncoderConfig(vcodec=vcodec),
+    )
+    language: dict[str, InstructionEntry] = {}
+    start = time.perf_counter()
+    frames_written = failed = attempt = 0
+    bar = tqdm(total=episodes, desc=f"recording fuse_sim/{task}", unit="episode", disable=not progress)
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(fast_wide_vector_stats())
+        stack.callback(dataset.finalize)
+        stack.callback(bar.close)
+        recorded = 0
+        while recorded < episodes:
+            if attempt >= 3 * episodes + 10:
+                raise RuntimeError(
+                    f"record_dataset: the expert failed {failed} of {attempt} attempts on {task!r}; giving up"
+                )
+            episode_seed = seed + attempt
+            attempt += 1
+            observation, _ = env.reset(seed=episode_seed)
+            expert.reset(env, seed=episode_seed)
+            simple = env.task
+            buffer = []
+            terminated = truncated = False
+            info: dict = {}
+            while not (terminated or truncated):
+                action = expert.act(observation)
+                buffer.append(observation_to_frame(observation, action, simple))
+                observation, _, terminated, truncated, info = env.step(action)
+            if not info.get("is_success") and not keep_failures:
+                failed += 1
+                continue
+            for frame in buffer:
+                dataset.add_frame(frame)
+            dataset.save_episode()
+            if not vision_only:
+                merge_entry(language, env.scene.language_entry(), simple)
+            frames_written += len(buffer)
+            recorded += 1
+            bar.update(1)
+            bar.set_postfix(frames=frames_written, failed=failed)
+    if not vision_only:
+        table = LanguageTable(instructions=language, extra={"generator": "fuse_sim", "sim_task": task})
+        table.save(root / LANGUAGE_TABLE_PATH)
+    seconds = time.perf_counter() - start
+    logging.getLogger(__name__).info(
+        "wrote %d episodes (%d frames, %d failed attempts skipped) to %s in %.1f s",
+        episodes,
+        frames_written,
+        failed,
+        root,
+        seconds,
+    )
+    assert all(len(e.commands) == NUM_COMMANDS for e in language.values())
+    return RecordingSummary(root, episodes, frames_written, failed, seconds)
