@@ -282,7 +282,8 @@ def convert_widowx(options: ConvertOptions) -> ConvertResult:
     crash_after = int(os.environ.get(CRASH_ENV, "0") or 0)
     saved_here = 0
     pending = 0
-    wanted = plan.wanted()
+    # Episode-level scalars and texts are small: all are kept as provenance in the state file.
+    wanted = plan.wanted() | {s.path for s in build.specs if not s.per_step and s.kind in ("text", "tensor")}
 
     def jobs() -> Iterator[tuple]:
         for split in options.splits:
