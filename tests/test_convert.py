@@ -431,3 +431,53 @@ def test_instruction_entries_are_valid_language_entries(converted):
     for task, entry in raw["instructions"].items():
         InstructionEntry(entry["commands"], entry["valid"], entry["rephrasings"])  # raises on a bad shape
         assert entry["commands"][0] == task
+
+
+TINY_POLICY_ARGS = [
+    "--policy.tactile_encoder=vit_tiny_patch16_224",
+    "--policy.tactile_size=32",
+    "--policy.tactile_encoder_width=32",
+    "--policy.tactile_encoder_depth=1",
+    "--policy.audio_encoder_layers=[1,1,1,1]",
+    "--policy.audio_encoder_channels=[16,16,32,32]",
+    "--policy.audio_encoder_groups=4",
+    "--policy.audio_tokens=4",
+    "--policy.num_readout_tokens=4",
+    "--policy.pooling_heads=4",
+    "--policy.contrastive_dim=16",
+    "--policy.generative_width=32",
+    "--policy.generative_heads=2",
+    "--policy.generative_layers=1",
+]
+
+
+def test_one_lerobot_train_step_on_the_converted_data(converted, tmp_path):
+    import re
+
+    from lerobot_fuse.tiny_backbone import make_tiny_backbone
+
+    backbone = make_tiny_backbone(tmp_path / "backbone")
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    command = [
+        str(Path(sys.executable).parent / "lerobot-train"),
+        "--policy.type=fuse",
+        f"--policy.backbone_path={backbone}",
+        f"--dataset.repo_id={REPO}",
+        f"--dataset.root={converted}",
+        "--steps=1",
+        "--log_freq=1",
+        "--batch_size=2",
+        "--num_workers=0",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        "--wandb.enable=false",
+        "--save_checkpoint=false",
+        f"--output_dir={tmp_path / 'train'}",
+        *TINY_POLICY_ARGS,
+    ]
+    proc = subprocess.run(command, env=env, capture_output=True, text=True, timeout=400)
+    output = proc.stdout + proc.stderr
+    assert proc.returncode == 0, output[-4000:]
+    assert "dataset.num_episodes=5" in output
+    losses = re.findall(r"loss:(\S+)", output)
+    assert losses and np.isfinite(float(losses[0])), output[-2000:]
