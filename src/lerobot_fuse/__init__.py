@@ -7,3 +7,4 @@ LeRobot, which is what its ``lerobot_policy_fuse`` discovery shim relies on.
 __version__ = "0.1.0"
 
 from lerobot_fuse import policy  # noqa: E402,F401
+from lerobot_fuse.sim import env_config  # noqa: E402,F401

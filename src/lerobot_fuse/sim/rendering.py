@@ -177,16 +177,19 @@ class SceneRenderer:
         cv2.ellipse(primary, tuple(int(v) for v in _pts(shadow)), axes, 0, 0, 360, (90, 78, 60), -1, cv2.LINE_AA,
                     SHIFT)  # fmt: skip
         grip = self.world_to_pixel(np.array([x, y]), self.height, self.width, z)
-        if held is not None:
+        in_bag_footprint = scene.has_bag and np.hypot(x - BAG_CENTER[0], y - BAG_CENTER[1]) < BAG_RADIUS
+        # A held object still below the bag's rim is hidden by the bag, like the ones resting in it.
+        held_hidden = (
+            held is not None
+            and in_bag_footprint
+            and scene.objects[held].position[2] + scene.objects[held].spec.height < BAG_RIM_HEIGHT
+        )
+        if held is not None and not held_hidden:
             draw_object(primary, scene.objects[held].spec, grip, px_per_m)
         self._draw_fingers(primary, grip, yaw, opening, px_per_m, FINGER_RGB)
 
         wrist_px_per_m = self.width / (2 * (0.04 + 0.5 * max(z, 0.0)))
-        inside_bag = (
-            scene.has_bag
-            and z < BAG_RIM_HEIGHT
-            and np.hypot(x - BAG_CENTER[0], y - BAG_CENTER[1]) < BAG_RADIUS
-        )
+        inside_bag = in_bag_footprint and z < BAG_RIM_HEIGHT
         if inside_bag:
             wrist = np.empty((self.height, self.width, 3), np.uint8)
             wrist[:] = DARK_RGB

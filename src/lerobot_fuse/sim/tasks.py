@@ -296,7 +296,10 @@ def sample_compositional(rng: np.random.Generator, split: str, instruction: str,
     first_button = None
     if variant == "object":
         pool = list(objects_for("compositional", split))
-        picks = [pool[i] for i in rng.permutation(len(pool))[:3]]
+        picks: list[ObjectSpec] = []
+        for i in rng.permutation(len(pool)):  # distinct colours: the colour names the object
+            if len(picks) < 3 and all(pool[i].color != p.color for p in picks):
+                picks.append(pool[i])
         objects = _place(rng, picks, np.array([-0.17, -0.2]), np.array([0.17, -0.05]))
         target_index = int(rng.integers(len(objects)))
         color = objects[target_index].spec.color

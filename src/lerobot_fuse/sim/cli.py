@@ -1,0 +1,95 @@
+"""`lerobot-fuse sim record` and `lerobot-fuse sim render`."""
+
+from __future__ import annotations
+
+import argparse
+
+from lerobot_fuse.sim.tasks import INSTRUCTION_CHOICES, TASKS
+
+OBJECT_CHOICES = ("seen", "held_out", "all")
+
+
+def _add_env_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--task", required=True, choices=TASKS, help="simulator task")
+    parser.add_argument("--seed", type=int, default=0, help="first episode seed (default 0)")
+    parser.add_argument(
+        "--objects", choices=OBJECT_CHOICES, default="seen", help="object split (default seen)"
+    )
+    parser.add_argument("--camera-size", type=int, default=64, help="camera height and width (default 64)")
+    parser.add_argument("--tactile-size", type=int, default=32, help="tactile height and width (default 32)")
+    parser.add_argument("--sample-rate", type=int, default=8000, help="microphone sample rate (default 8000)")
+    parser.add_argument(
+        "--shuffle-button-sounds",
+        action="store_true",
+        help="buttons: draw the colour-to-sound map per episode",
+    )
+
+
+def _env_kwargs(args: argparse.Namespace) -> dict:
+    return {
+        "objects": args.objects,
+        "camera_height": args.camera_size,
+        "camera_width": args.camera_size,
+        "tactile_height": args.tactile_size,
+        "tactile_width": args.tactile_size,
+        "sample_rate": args.sample_rate,
+        "shuffle_button_sounds": args.shuffle_button_sounds,
+    }
+
+
+def _record(args: argparse.Namespace) -> int:
+    from lerobot_fuse.sim.recorder import record_dataset
+
+    summary = record_dataset(
+        args.task,
+        args.episodes,
+        args.out,
+        repo_id=args.repo_id,
+        vision_only=args.vision_only,
+        seed=args.seed,
+        keep_failures=args.keep_failures,
+        vcodec=args.vcodec,
+        **_env_kwargs(args),
+    )
+    print(
+        f"wrote {summary.episodes} episodes, {summary.frames} frames to {summary.root} "
+        f"({summary.frames_per_second:.1f} frames/s, {summary.failed_attempts} failed attempts skipped)"
+    )
+    return 0
+
+
+def _render(args: argparse.Namespace) -> int:
+    from lerobot_fuse.sim.video import render_episode, write_animation
+
+    frames, info = render_episode(
+        args.task, seed=args.seed, tile=args.tile, instruction=args.instruction, **_env_kwargs(args)
+    )
+    path = write_animation(frames, args.out)
+    outcome = "success" if info["is_success"] else "wrong target" if info["is_wrong_target"] else "no success"
+    print(f"wrote {len(frames)} frames to {path} (expert episode: {outcome})")
+    return 0
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Adds the `sim` subcommand (with `record` and `render`) to the project's command line."""
+    sim = subparsers.add_parser("sim", help="the fuse_sim multisensory simulator")
+    actions = sim.add_subparsers(dest="sim_command", required=True)
+
+    record = actions.add_parser("record", help="record expert demonstrations as a LeRobotDataset v3")
+    _add_env_arguments(record)
+    record.add_argument("--episodes", type=int, required=True, help="number of episodes")
+    record.add_argument("--out", required=True, help="data set root directory (must not exist)")
+    record.add_argument("--repo-id", default=None, help="data set repo id (default fuse_sim/<task>)")
+    record.add_argument("--vision-only", action="store_true", help="cameras, state, action and task only")
+    record.add_argument("--keep-failures", action="store_true", help="keep episodes the expert failed")
+    record.add_argument(
+        "--vcodec", default="h264", help="camera video codec (default h264; LeRobot's: libsvtav1)"
+    )
+    record.set_defaults(func=_record)
+
+    render = actions.add_parser("render", help="write a GIF/MP4 of an expert episode with every sensor")
+    _add_env_arguments(render)
+    render.add_argument("--out", required=True, help="output file, .gif or .mp4")
+    render.add_argument("--tile", type=int, default=128, help="tile size in pixels (default 128)")
+    render.add_argument("--instruction", choices=INSTRUCTION_CHOICES, default="simple", help="modal command")
+    render.set_defaults(func=_render)

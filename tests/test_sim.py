@@ -1,0 +1,420 @@
+"""Tests of the fuse_sim simulator: schema, determinism, sensors, scoring, oracle checks, recording."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from lerobot_fuse.language import COMMAND_ORDER, NUM_COMMANDS, LanguageTable
+from lerobot_fuse.sim import FuseSimEnv
+from lerobot_fuse.sim.audio import AudioStream, sound_bank
+from lerobot_fuse.sim.expert import (
+    CameraOnlyBagPolicy,
+    ScriptedExpert,
+    SoundClassifier,
+    TactileMaterialClassifier,
+    Waypoint,
+    _PlanPolicy,
+    run_episode,
+)
+from lerobot_fuse.sim.objects import BUTTON_COLORS, MATERIAL_NAMES, SOUND_NAMES
+from lerobot_fuse.sim.tactile import TactileRenderer
+from lerobot_fuse.sim.tasks import BAG_RIM_HEIGHT, TASKS
+
+ORACLE_EPISODES = 200
+
+
+def _flatten(observation: dict) -> dict[str, np.ndarray]:
+    flat = {f"pixels/{k}": v for k, v in observation["pixels"].items()}
+    flat.update({k: v for k, v in observation.items() if k != "pixels"})
+    return flat
+
+
+def _expert_trajectory(env: FuseSimEnv, seed: int) -> list[dict[str, np.ndarray]]:
+    expert = ScriptedExpert(seed=seed)
+    observation, _ = env.reset(seed=seed)
+    expert.reset(env, seed=seed)
+    frames = [_flatten(observation)]
+    done = False
+    while not done:
+        observation, _, terminated, truncated, _ = env.step(expert.act(observation))
+        frames.append(_flatten(observation))
+        done = terminated or truncated
+    return frames
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_observations_match_the_declared_spaces_and_schema_layout(task):
+    env = FuseSimEnv(task=task, camera_height=48, camera_width=40, tactile_height=24, tactile_width=20)
+    observation, info = env.reset(seed=1)
+    assert env.observation_space.contains(observation)
+    flat = _flatten(observation)
+    expected = {
+        "pixels/primary": ((48, 40, 3), np.uint8),
+        "pixels/wrist": ((48, 40, 3), np.uint8),
+        "tactile_left": ((24, 20, 3), np.uint8),
+        "tactile_right": ((24, 20, 3), np.uint8),
+        "tactile_left_background": ((24, 20, 3), np.uint8),
+        "tactile_right_background": ((24, 20, 3), np.uint8),
+        "audio_waveform": ((8000,), np.float32),
+        "audio_valid": ((1,), np.float32),
+        "agent_pos": ((7,), np.float32),
+    }
+    assert {k: (v.shape, v.dtype) for k, v in flat.items()} == expected
+    observation, reward, terminated, truncated, info = env.step(np.zeros(7, np.float32))
+    assert env.observation_space.contains(observation)
+    assert set(info) >= {"is_success", "is_partial_success", "is_wrong_target"}
+    assert env.task_description and env.task == env.scene.commands[0]
+
+
+def test_vision_only_env_has_cameras_and_state_only():
+    env = FuseSimEnv(task="bag", sensors="vision")
+    observation, _ = env.reset(seed=0)
+    assert set(observation) == {"pixels", "agent_pos"}
+    assert set(env.observation_space.spaces) == {"pixels", "agent_pos"}
+
+
+def test_same_seed_same_episode_different_seed_different_episode():
+    env = FuseSimEnv(task="bag")
+    first = _expert_trajectory(env, seed=5)
+    again = _expert_trajectory(FuseSimEnv(task="bag"), seed=5)
+    assert len(first) == len(again)
+    for a, b in zip(first, again, strict=True):
+        for key in a:
+            assert np.array_equal(a[key], b[key]), key
+    other = _expert_trajectory(env, seed=6)
+    assert len(other) != len(first) or any(
+        not np.array_equal(a[k], b[k]) for a, b in zip(first, other, strict=True) for k in a
+    )
+
+
+def test_tactile_is_exactly_background_without_contact_and_differs_with_contact():
+    env = FuseSimEnv(task="tabletop")
+    frames = _expert_trajectory(env, seed=2)
+    contact = [not np.array_equal(f["tactile_left"], f["tactile_left_background"]) for f in frames]
+    assert not contact[0]  # at reset the gripper is open in the air
+    assert any(contact)  # the expert grasps
+    for frame, touching in zip(frames, contact, strict=True):
+        if not touching:
+            assert np.array_equal(frame["tactile_left"], frame["tactile_left_background"])
+            assert np.array_equal(frame["tactile_right"], frame["tactile_right_background"])
+        else:
+            assert np.abs(frame["tactile_left"].astype(int) - frame["tactile_left_background"]).max() > 20
+    # The background is fixed within an episode and changes between episodes (illumination).
+    assert all(
+        np.array_equal(f["tactile_left_background"], frames[0]["tactile_left_background"]) for f in frames
+    )
+    env.reset(seed=3)
+    assert not np.array_equal(env.tactile.backgrounds[0], frames[0]["tactile_left_background"])
+
+
+def test_each_material_is_recognised_by_a_trivial_classifier_from_random_contacts():
+    classifier = TactileMaterialClassifier(32, 32)
+    renderer = TactileRenderer(32, 32)
+    rng = np.random.default_rng(123)
+    correct = total = 0
+    for material in MATERIAL_NAMES:
+        for _ in range(15):
+            renderer.set_backgrounds(rng.uniform(-6, 6, 3), rng.uniform(-6, 6, 3))
+            force, u, v = rng.uniform(0.3, 1.0), rng.uniform(-0.8, 0.8), rng.uniform(-0.8, 0.8)
+            left, right = renderer.render(material, force, u, v)
+            correct += classifier.predict(left, renderer.backgrounds[0]) == material
+            total += 1
+    assert correct / total >= 0.95, f"material accuracy {correct / total:.2f}"
+    assert classifier.predict(renderer.backgrounds[0].copy(), renderer.backgrounds[0]) is None
+
+
+def test_each_sound_is_recognised_by_a_trivial_classifier_and_silence_is_exact():
+    stream = AudioStream(8000, 5)
+    assert not np.any(stream.window_view())
+    classifier = SoundClassifier(8000)
+    rng = np.random.default_rng(9)
+    correct = total = 0
+    for sound in SOUND_NAMES:
+        for _ in range(10):
+            stream.reset()
+            stream.play(sound, rng)
+            for _ in range(int(rng.integers(1, 4))):  # heard 1-3 steps after the event
+                stream.advance()
+            window = stream.window_view()
+            correct += classifier.predict(window) == sound
+            total += 1
+    assert correct / total >= 0.95, f"sound accuracy {correct / total:.2f}"
+    for _ in range(6):  # sounds last under a second: the window falls silent again
+        stream.advance()
+    assert not np.any(stream.window_view())
+    assert len({round(float(np.abs(np.fft.rfft(v[0])).argmax()), -1) for v in sound_bank(8000).values()}) > 5
+
+
+def test_bag_cameras_do_not_reveal_which_object_is_where():
+    """Swapping the bagged objects changes nothing the cameras show until an object leaves the bag."""
+    policy_a, policy_b = CameraOnlyBagPolicy(seed=0), CameraOnlyBagPolicy(seed=0)
+    env_a, env_b = FuseSimEnv(task="bag"), FuseSimEnv(task="bag")
+    obs_a, _ = env_a.reset(seed=11)
+    obs_b, _ = env_b.reset(seed=11)
+    specs = [o.spec for o in env_b.scene.objects]
+    for placed, spec in zip(env_b.scene.objects, specs[1:] + specs[:1], strict=True):
+        placed.spec = spec
+    env_b.cameras.invalidate()
+    obs_b = env_b._observe()
+    policy_a.reset(env_a, seed=0)
+    policy_b.reset(env_b, seed=0)
+    compared = touched = 0
+    for _ in range(30):
+        if any(e.held is not None and e.position[2] > BAG_RIM_HEIGHT - 0.03 for e in (env_a, env_b)):
+            break  # a held object is about to rise out of the bag into view
+        for camera in ("primary", "wrist"):
+            assert np.array_equal(obs_a["pixels"][camera], obs_b["pixels"][camera])
+        compared += 1
+        touched += env_a.contact_object is not None
+        obs_a, *_ = env_a.step(policy_a.act(obs_a))
+        obs_b, *_ = env_b.step(policy_b.act(obs_b))
+    assert compared >= 6 and touched >= 1
+
+
+def _success_rate(env: FuseSimEnv, policy, episodes: int) -> float:
+    return float(np.mean([run_episode(env, policy, seed=s)["info"]["is_success"] for s in range(episodes)]))
+
+
+def test_oracle_bag_camera_only_is_at_chance_and_touch_expert_succeeds():
+    env = FuseSimEnv(task="bag", camera_height=32, camera_width=32)
+    camera_only = _success_rate(env, CameraOnlyBagPolicy(seed=0), ORACLE_EPISODES)
+    env.reset(seed=0)
+    k = len(env.scene.bag_slots())
+    assert k == 3
+    # 1/k within three binomial standard deviations over 200 episodes.
+    sigma = np.sqrt((1 / k) * (1 - 1 / k) / ORACLE_EPISODES)
+    assert abs(camera_only - 1 / k) < 3 * sigma, f"camera-only {camera_only:.3f}, chance {1 / k:.3f}"
+    expert = _success_rate(env, ScriptedExpert(seed=0), ORACLE_EPISODES)
+    assert expert >= 0.95, f"touch expert {expert:.3f}"
+
+
+def test_oracle_buttons_sound_only_instructions_expert_succeeds():
+    env = FuseSimEnv(
+        task="buttons", instruction="audio", shuffle_button_sounds=True, camera_height=32, camera_width=32
+    )
+    env.reset(seed=0)
+    assert "plays" in env.task_description
+    assert not any(f" {c} " in env.task_description for c in BUTTON_COLORS)
+    expert = _success_rate(env, ScriptedExpert(seed=0), ORACLE_EPISODES)
+    assert expert >= 0.95, f"sound-only button expert {expert:.3f}"
+
+
+@pytest.mark.parametrize(
+    ("task", "variant"), [("tabletop", "mixed"), ("compositional", "object"), ("compositional", "button")]
+)
+def test_expert_solves_the_other_tasks(task, variant):
+    env = FuseSimEnv(
+        task=task, compositional_variant=variant, objects="all", camera_height=32, camera_width=32
+    )
+    assert _success_rate(env, ScriptedExpert(seed=1), 20) >= 0.95
+
+
+class _GrabIndex(_PlanPolicy):
+    """Test policy: grasps object `index` and lifts it (or only touches it with `lift=False`)."""
+
+    def __init__(self, index: int, lift: bool = True) -> None:
+        super().__init__()
+        self.index, self.lift = index, lift
+
+    def _make_plan(self, scene):
+        placed = scene.objects[self.index]
+        xy, z = placed.position[:2], max(0.01, placed.spec.height / 2)
+        yield Waypoint(np.array([xy[0], xy[1], 0.12], np.float32), 1.0)
+        yield Waypoint(np.array([xy[0], xy[1], z], np.float32), 1.0)
+        yield Waypoint(np.array([xy[0], xy[1], z], np.float32), 0.0, wait=1)
+        if self.lift:
+            yield Waypoint(np.array([xy[0], xy[1], 0.2], np.float32), 0.0, wait=3)
+        else:
+            yield Waypoint(np.array([xy[0], xy[1], z], np.float32), 1.0)
+            yield Waypoint(np.array([xy[0], xy[1], 0.12], np.float32), 1.0, wait=50)
+
+
+def test_scoring_success_partial_and_wrong_target():
+    env = FuseSimEnv(task="tabletop")
+    env.reset(seed=4)
+    target = env.scene.target_index
+    wrong = (target + 1) % len(env.scene.objects)
+    result = run_episode(env, _GrabIndex(wrong), seed=4)
+    assert result["info"]["is_wrong_target"] and not result["info"]["is_success"] and result["terminated"]
+    result = run_episode(env, _GrabIndex(target, lift=False), seed=4)
+    info = result["info"]
+    assert info["is_partial_success"] and not info["is_success"] and not info["is_wrong_target"]
+    assert not result["terminated"]  # truncated at the time limit
+    result = run_episode(env, _GrabIndex(target), seed=4)
+    assert result["info"]["is_success"] and not result["info"]["is_partial_success"]
+
+
+def test_pressing_another_button_is_a_wrong_target():
+    class PressFirstNonTarget(_PlanPolicy):
+        def _make_plan(self, scene):
+            other = next(i for i in range(len(scene.buttons)) if i != scene.target_index)
+            yield from self._press(scene.buttons[other].position)
+
+    env = FuseSimEnv(task="buttons")
+    info = run_episode(env, PressFirstNonTarget(), seed=0)["info"]
+    assert info["is_wrong_target"] and not info["is_success"]
+
+
+def test_bad_input_errors_name_key_expected_and_found():
+    env = FuseSimEnv(task="tabletop")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"'action' must have shape \(7,\), found \(6,\)"):
+        env.step(np.zeros(6))
+    with pytest.raises(ValueError, match="'action' must be finite"):
+        env.step(np.full(7, np.nan))
+    with pytest.raises(ValueError, match="'task' must be one of .*found 'kitchen'"):
+        FuseSimEnv(task="kitchen")
+    with pytest.raises(ValueError, match="no tactile information"):
+        FuseSimEnv(task="buttons", instruction="tactile")
+
+
+def test_instruction_choice_gives_the_modal_command_and_language_entry():
+    env = FuseSimEnv(task="tabletop", instruction="tactile")
+    env.reset(seed=0)
+    entry = env.scene.language_entry()
+    tactile = COMMAND_ORDER.index("tactile")
+    assert env.task_description == entry.commands[tactile] and "feels" in env.task_description
+    assert env.task == entry.commands[0] and env.task.startswith("Grab the ")
+    assert len(entry.rephrasings[tactile]) == 20 and entry.valid[1] is False
+    silent = FuseSimEnv(task="tabletop", instruction="audio")
+    for seed in range(10):  # an audio command is only given for a target that makes a sound
+        silent.reset(seed=seed)
+        assert silent.scene.objects[silent.scene.target_index].spec.sound is not None
+
+
+def test_env_config_processor_maps_observations_onto_the_schema():
+    from lerobot.envs.factory import make_env
+    from lerobot.envs.utils import env_to_policy_features, preprocess_observation
+
+    from lerobot_fuse.sim.env_config import FuseSimEnvConfig
+
+    config = FuseSimEnvConfig(task="buttons", tactile_height=16, tactile_width=24)
+    features = env_to_policy_features(config)
+    assert features["observation.tactile.left"].shape == (3, 16, 24)
+    assert features["observation.audio.waveform"].shape == (8000,)
+    vector_env = make_env(config, n_envs=2)["fuse_sim"][0]
+    raw, _ = vector_env.reset(seed=[0, 1])
+    observation = preprocess_observation(raw)
+    observation["task"] = list(vector_env.call("task_description"))
+    preprocessor, _ = config.get_env_processors()
+    processed = preprocessor(observation)
+    expected = {
+        "observation.images.primary": (2, 3, 64, 64),
+        "observation.images.wrist": (2, 3, 64, 64),
+        "observation.state": (2, 7),
+        "observation.tactile.left": (2, 3, 16, 24),
+        "observation.tactile.right": (2, 3, 16, 24),
+        "observation.tactile.left_background": (2, 3, 16, 24),
+        "observation.tactile.right_background": (2, 3, 16, 24),
+        "observation.audio.waveform": (2, 8000),
+        "observation.audio.valid": (2, 1),
+    }
+    assert {k: tuple(v.shape) for k, v in processed.items() if k.startswith("observation.")} == expected
+    tactile = torch.from_numpy(raw["tactile_left"]).permute(0, 3, 1, 2).float() / 255
+    assert torch.equal(processed["observation.tactile.left"], tactile)
+    assert processed["task"][0].startswith("Push the ")
+    assert vector_env.call("_max_episode_steps")[0] == 30
+    vector_env.close()
+    with pytest.raises(ValueError, match="'sensors' must be one of"):
+        FuseSimEnvConfig(sensors="smell")
+
+
+def test_record_writes_the_schema_losslessly_with_its_language_table(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_fuse.cli import main
+
+    root = tmp_path / "bag"
+    args = ["sim", "record", "--task", "bag", "--episodes", "2", "--out", str(root), "--seed", "7"]
+    assert main(args + ["--camera-size", "32", "--tactile-size", "16", "--repo-id", "test/bag"]) == 0
+    dataset = LeRobotDataset("test/bag", root=root)
+    assert dataset.meta.fps == 5 and dataset.num_episodes == 2
+    features = dataset.meta.features
+    assert features["observation.images.primary"]["dtype"] == "video"
+    assert features["observation.tactile.left"]["dtype"] == "image"
+    assert features["observation.audio.waveform"]["info"]["sample_rate"] == 8000
+    frame = dataset[0]
+    shapes = {k: tuple(v.shape) for k, v in frame.items() if k.startswith("observation.") or k == "action"}
+    assert shapes == {
+        "observation.images.primary": (3, 32, 32),
+        "observation.images.wrist": (3, 32, 32),
+        "observation.tactile.left": (3, 16, 16),
+        "observation.tactile.right": (3, 16, 16),
+        "observation.tactile.left_background": (3, 16, 16),
+        "observation.tactile.right_background": (3, 16, 16),
+        "observation.audio.waveform": (8000,),
+        "observation.audio.valid": (),
+        "observation.state": (7,),
+        "action": (7,),
+    }
+    # Episode 0 is seed 7 (the expert succeeds first time): the stored tactile frames are the env's, exactly.
+    env = FuseSimEnv(task="bag", camera_height=32, camera_width=32, tactile_height=16, tactile_width=16)
+    trajectory = _expert_trajectory(env, seed=7)
+    for index in range(len(trajectory) - 1):
+        stored = (dataset[index]["observation.tactile.left"] * 255).round().to(torch.uint8).permute(1, 2, 0)
+        assert np.array_equal(stored.numpy(), trajectory[index]["tactile_left"]), index
+    assert dataset[0]["task"] == env.task
+    table = LanguageTable.load(root / "meta" / "fuse_language.json")
+    entry = table.instructions[env.task]
+    assert len(entry.commands) == NUM_COMMANDS and entry.valid[COMMAND_ORDER.index("tactile")]
+    assert set(table.instructions) == {dataset[i]["task"] for i in (0, len(dataset) - 1)}
+    with pytest.raises(FileExistsError, match="not empty"):
+        main(args)
+
+
+def test_record_vision_only_has_cameras_state_action_task(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_fuse.sim.recorder import record_dataset
+
+    summary = record_dataset(
+        "tabletop", 1, tmp_path / "v", vision_only=True, progress=False, camera_height=32, camera_width=32
+    )
+    dataset = LeRobotDataset("fuse_sim/tabletop_vision", root=tmp_path / "v")
+    assert set(k for k in dataset.meta.features if k.startswith("observation.") or k == "action") == {
+        "observation.images.primary",
+        "observation.images.wrist",
+        "observation.state",
+        "action",
+    }
+    assert summary.frames == len(dataset) and dataset[0]["task"].startswith("Grab the ")
+    assert not (tmp_path / "v" / "meta" / "fuse_language.json").exists()
+
+
+def test_render_writes_a_gif_of_every_sensor(tmp_path):
+    from PIL import Image
+
+    from lerobot_fuse.cli import main
+
+    out = tmp_path / "bag.gif"
+    assert main(["sim", "render", "--task", "bag", "--out", str(out), "--tile", "48"]) == 0
+    gif = Image.open(out)
+    assert gif.n_frames > 5
+    assert gif.size[0] == 5 * 48  # primary, wrist, two tactile images, spectrogram
+    with pytest.raises(ValueError, match="must end in one of"):
+        from lerobot_fuse.sim.video import write_animation
+
+        write_animation([np.zeros((8, 8, 3), np.uint8)], tmp_path / "x.avi")
+
+
+def test_language_table_json_has_the_shared_shape(tmp_path):
+    from lerobot_fuse.sim.recorder import merge_entry
+    from lerobot_fuse.sim.tasks import sample_scene
+
+    rng = np.random.default_rng(0)
+    table: dict = {}
+    for _ in range(30):  # shuffled sounds: the audio command of one colour is not fixed
+        scene = sample_scene("buttons", rng, shuffle_button_sounds=True)
+        merge_entry(table, scene.language_entry(), scene.simple_instruction)
+    path = LanguageTable(instructions=table).save(tmp_path / "meta" / "fuse_language.json")
+    data = json.loads(path.read_text())
+    assert data["format"] == "fuse-language/1" and data["order"] == list(COMMAND_ORDER)
+    audio = COMMAND_ORDER.index("audio")
+    for entry in data["instructions"].values():
+        assert len(entry["commands"]) == len(entry["valid"]) == len(entry["rephrasings"]) == NUM_COMMANDS
+        assert entry["valid"][audio] is False and entry["commands"][audio] == ""
+        assert entry["valid"][0] is True
