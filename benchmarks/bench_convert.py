@@ -142,8 +142,12 @@ def main() -> None:
         "commit (finalize + snapshot)": t.commit,
     }
     # add_frame's own time includes the PNG staging; save_episode's includes encode/parquet/stats.
-    stages["other add_frame (validation)"] = max(0.0, t.frames - timer.seconds.get("png staging (add_frame)", 0.0))
-    inside_save = sum(timer.seconds.get(k, 0.0) for k in ("video encode", "video concat", "stats", "parquet write"))
+    stages["other add_frame (validation)"] = max(
+        0.0, t.frames - timer.seconds.get("png staging (add_frame)", 0.0)
+    )
+    inside_save = sum(
+        timer.seconds.get(k, 0.0) for k in ("video encode", "video concat", "stats", "parquet write")
+    )
     stages["other save_episode"] = max(0.0, t.save - inside_save)
     stages["rest (setup, LeRobot metadata, language)"] = max(0.0, total - sum(stages.values()))
 
@@ -152,7 +156,9 @@ def main() -> None:
         f"converted {sum(result.episodes.values())} episodes, {frames} frames "
         f"(cameras {cw}x{ch}, tactile {tw}x{th}, tactile as {args.tactile_storage}, workers {args.workers})"
     )
-    print(f"wall {total:.2f} s -> {frames / total:.2f} frames/s, {sum(result.episodes.values()) / total:.3f} episodes/s")
+    print(
+        f"wall {total:.2f} s -> {frames / total:.2f} frames/s, {sum(result.episodes.values()) / total:.3f} episodes/s"
+    )
     print("where the time goes (share of wall time, same process):")
     for name, seconds in sorted(stages.items(), key=lambda kv: -kv[1]):
         print(f"  {name:<42s} {seconds:7.2f} s  {100 * seconds / total:5.1f} %")

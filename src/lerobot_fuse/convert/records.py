@@ -215,9 +215,7 @@ def decode_episode(payload: bytes, specs: list[FeatureSpec], wanted: set[str] | 
         if spec.kind == "unsupported" or (wanted is not None and spec.path not in wanted):
             continue
         if spec.path not in parsed:
-            if spec.per_step and steps == 0:
-                continue
-            # TFDS writes every feature of its tree; a missing key is simply absent from this record.
+            # Left out of `episode`; the converter reports a mapped feature missing from a record.
             continue
         kind, values = parsed[spec.path]
         n = steps if spec.per_step else None
