@@ -1,0 +1,94 @@
+"""`lerobot-eval` runs a FuSe policy (tiny backbone) on fuse_sim: record -> lerobot-train -> lerobot-eval."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import av
+
+from lerobot_fuse.sim.recorder import record_dataset
+
+BIN = Path(sys.executable).parent
+TINY_POLICY_ARGS = [
+    "--policy.tactile_encoder=vit_tiny_patch16_224",
+    "--policy.tactile_size=32",
+    "--policy.tactile_encoder_width=32",
+    "--policy.tactile_encoder_depth=1",
+    "--policy.audio_encoder_layers=[1,1,1,1]",
+    "--policy.audio_encoder_channels=[16,16,32,32]",
+    "--policy.audio_encoder_groups=4",
+    "--policy.audio_tokens=4",
+    "--policy.num_readout_tokens=4",
+    "--policy.pooling_heads=4",
+    "--policy.contrastive_dim=16",
+    "--policy.generative_width=32",
+    "--policy.generative_heads=2",
+    "--policy.generative_layers=1",
+]
+
+
+def _run(command: list[str]) -> str:
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    proc = subprocess.run(command, env=env, capture_output=True, text=True, timeout=400)
+    output = proc.stdout + proc.stderr
+    assert proc.returncode == 0, output[-4000:]
+    return output
+
+
+def test_lerobot_eval_runs_a_fuse_policy_trained_on_recorded_sim_data(backbone_dir, tmp_path):
+    data = tmp_path / "data"
+    record_dataset("tabletop", 2, data, repo_id="sim/tabletop", progress=False)
+    train = tmp_path / "train"
+    _run(
+        [
+            str(BIN / "lerobot-train"),
+            "--policy.type=fuse",
+            f"--policy.backbone_path={backbone_dir}",
+            "--dataset.repo_id=sim/tabletop",
+            f"--dataset.root={data}",
+            "--steps=2",
+            "--save_freq=2",
+            "--batch_size=2",
+            "--num_workers=0",
+            "--policy.device=cpu",
+            "--policy.push_to_hub=false",
+            "--wandb.enable=false",
+            f"--output_dir={train}",
+            *TINY_POLICY_ARGS,
+        ]
+    )
+    checkpoint = train / "checkpoints" / "000002" / "pretrained_model"
+    config = json.loads((checkpoint / "config.json").read_text())
+    # The policy routed the simulator's tactile and audio keys to its sensor encoders.
+    assert set(config["sensor_features"]) == {
+        "observation.tactile.left",
+        "observation.tactile.right",
+        "observation.tactile.left_background",
+        "observation.tactile.right_background",
+        "observation.audio.waveform",
+        "observation.audio.valid",
+    }
+    out = tmp_path / "eval"
+    _run(
+        [
+            str(BIN / "lerobot-eval"),
+            f"--policy.path={checkpoint}",
+            "--env.type=fuse_sim",
+            "--env.task=tabletop",
+            "--eval.n_episodes=2",
+            "--eval.batch_size=1",
+            "--policy.device=cpu",
+            f"--output_dir={out}",
+        ]
+    )
+    info = json.loads((out / "eval_info.json").read_text())
+    overall = info["overall"]
+    assert overall["n_episodes"] == 2 and 0.0 <= overall["pc_success"] <= 100.0
+    # The eval videos are fuse_sim's composite renders: cameras, two tactile images, spectrogram.
+    with av.open(overall["video_paths"][0]) as video:
+        stream = video.streams.video[0]
+        assert (stream.width, stream.height) == (5 * 128, 128 + 22)
