@@ -266,7 +266,7 @@ class FusePolicy(PreTrainedPolicy):
 
     def _load_backbone(self) -> None:
         report = self.model.backbone.load_pretrained_weights()
-        backbone_names = {f"backbone.{k}" for k in report["loaded"]}
+        backbone_names = {f"backbone.flow.{k}" for k in report["loaded"]}
         new = sorted({n.split(".")[0] for n, _ in self.model.named_parameters() if n not in backbone_names})
         logging.info(
             "FuSe: %d backbone tensors loaded from %s; missing in checkpoint: %s; unexpected: %s; shape "

@@ -39,8 +39,14 @@ COMMAND_INDEX_KEY = "observation.language.fuse_instruction_index"
 
 
 def _last_frame(x: Tensor, ndim: int) -> Tensor:
-    """Drops a leading observation-history axis (LeRobot adds one of length n_obs_steps)."""
-    return x[:, -1] if x.ndim == ndim + 1 else x
+    """Brings a sensor tensor to `ndim` dimensions, batch first.
+
+    Drops a leading observation-history axis (LeRobot adds one of length n_obs_steps) and adds the batch
+    axis to a single unbatched frame (LeRobot's batch step only knows cameras and state).
+    """
+    if x.ndim == ndim + 1:
+        return x[:, -1]
+    return x.unsqueeze(0) if x.ndim == ndim - 1 else x
 
 
 def _check_finite(key: str, x: Tensor) -> None:

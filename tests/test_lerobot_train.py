@@ -1,0 +1,116 @@
+"""LeRobot's own `lerobot-train` on a tiny multisensor data set: train, resume, finetune, load, act."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from fuse_fixtures import TINY_OVERRIDES, raw_batch
+
+LEROBOT_TRAIN = str(Path(sys.executable).with_name("lerobot-train"))
+
+
+def policy_flags(overrides: dict) -> list[str]:
+    flags = []
+    for key, value in overrides.items():
+        if isinstance(value, tuple):
+            value = "[" + ",".join(map(str, value)) + "]"
+        flags.append(f"--policy.{key}={value}")
+    return flags
+
+
+def run_train(args: list[str]) -> str:
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "USE_TF": "0", "TOKENIZERS_PARALLELISM": "false"}
+    result = subprocess.run([LEROBOT_TRAIN, *args], capture_output=True, text=True, env=env, timeout=600)
+    output = result.stdout + result.stderr
+    assert result.returncode == 0, output[-4000:]
+    return output
+
+
+@pytest.fixture(scope="module")
+def trained_run(backbone_dir, dataset_root, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("runs") / "fuse"
+    output = run_train(
+        [
+            "--policy.type=fuse",
+            f"--policy.backbone_path={backbone_dir}",
+            "--dataset.repo_id=local/fuse_tiny",
+            f"--dataset.root={dataset_root}",
+            "--policy.push_to_hub=false",
+            "--policy.device=cpu",
+            "--steps=2",
+            "--batch_size=2",
+            "--save_freq=2",
+            "--log_freq=1",
+            "--num_workers=0",
+            "--wandb.enable=false",
+            f"--output_dir={out}",
+            *policy_flags(TINY_OVERRIDES),
+        ]
+    )
+    for part in ("loss_bc:", "loss_generative:", "loss_contrastive:"):
+        assert part in output
+    assert "FuSe ignores data set features it has no encoder for: observation.imu" in output
+    return out
+
+
+def test_checkpoint_loads_and_acts(trained_run):
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_fuse.policy.modeling_fuse import FusePolicy
+
+    checkpoint = trained_run / "checkpoints" / "last" / "pretrained_model"
+    policy = FusePolicy.from_pretrained(checkpoint)
+    preprocessor, postprocessor = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
+    saved = json.loads((checkpoint / "policy_preprocessor.json").read_text())
+    language = next(s for s in saved["steps"] if s["registry_name"] == "fuse_language_processor")
+    assert "Grab the silver keys." in language["config"]["language_table"]["instructions"]
+    observation = raw_batch(1)
+    for key in ("action", "action_is_pad"):
+        observation.pop(key)
+    observation = {k: (v[0] if isinstance(v, torch.Tensor) else v[0]) for k, v in observation.items()}
+    action = postprocessor(policy.select_action(preprocessor(observation)))
+    assert action.shape == (1, 7)
+    assert torch.isfinite(action).all()
+    # The instruction given at run time is used verbatim (no sampling without actions).
+    assert len(policy._action_queue) == policy.config.n_action_steps - 1
+
+
+def test_resume_continues_the_run(trained_run):
+    config = trained_run / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    output = run_train([f"--config_path={config}", "--resume=true", "--steps=3", "--log_freq=1"])
+    assert "step:3 " in output and "step:1 " not in output
+    assert (trained_run / "checkpoints" / "000003").is_dir()
+
+
+def test_finetune_from_a_fuse_checkpoint(trained_run, dataset_root, tmp_path):
+    from safetensors.torch import load_file
+
+    checkpoint = trained_run / "checkpoints" / "000002" / "pretrained_model"
+    out = tmp_path / "finetune"
+    run_train(
+        [
+            f"--policy.path={checkpoint}",
+            "--dataset.repo_id=local/fuse_tiny",
+            f"--dataset.root={dataset_root}",
+            "--policy.push_to_hub=false",
+            "--policy.device=cpu",
+            "--steps=1",
+            "--batch_size=2",
+            "--save_freq=1",
+            "--num_workers=0",
+            "--wandb.enable=false",
+            "--policy.optimizer_lr=1e-7",
+            f"--output_dir={out}",
+        ]
+    )
+    before = load_file(str(checkpoint / "model.safetensors"))
+    after = load_file(str(out / "checkpoints" / "last" / "pretrained_model" / "model.safetensors"))
+    # One AdamW step of lr 1e-7 moves a weight by about 1e-7: the run started from the checkpoint's weights,
+    # not from the backbone plus fresh FuSe modules (which differ by ~1e-1).
+    for key in ("model.tactile_encoder.proj.weight", "model.decoder.lm_head.weight"):
+        assert (before[key] - after[key]).abs().max() < 1e-5
+        assert (before[key] - after[key]).abs().max() > 0
