@@ -114,3 +114,30 @@ def test_finetune_from_a_fuse_checkpoint(trained_run, dataset_root, tmp_path):
     for key in ("model.tactile_encoder.proj.weight", "model.decoder.lm_head.weight"):
         assert (before[key] - after[key]).abs().max() < 1e-5
         assert (before[key] - after[key]).abs().max() > 0
+
+
+def test_describe_command_matches_the_policy(trained_run, dataset_root):
+    from lerobot_fuse.describe import describe_frames
+
+    checkpoint = trained_run / "checkpoints" / "last" / "pretrained_model"
+    records = describe_frames(checkpoint, dataset_root, "local/fuse_tiny", [0, 7], ("tactile", "audio"))
+    assert [(r["frame"], r["episode"]) for r in records] == [(0, 0), (7, 1)]
+    assert records[0]["task"] == "Grab the silver keys." and records[1]["task"] == "Grab the yellow block."
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "USE_TF": "0"}
+    cli = str(Path(sys.executable).with_name("lerobot-fuse"))
+    result = subprocess.run(
+        [cli, "describe", f"--policy-path={checkpoint}", f"--dataset-root={dataset_root}", "--repo-id=local/fuse_tiny",
+         "--frames", "0", "7", "--sensors=tactile,audio"],
+        capture_output=True, text=True, env=env, timeout=300,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    lines = [line for line in result.stdout.split("\n") if line.startswith("frame ")]
+    assert lines == [
+        f"frame {r['frame']} (episode {r['episode']}, task {r['task']!r}): {r['description']}" for r in records
+    ]
+    bad = subprocess.run(
+        [cli, "describe", f"--policy-path={checkpoint}", f"--dataset-root={dataset_root}", "--repo-id=local/fuse_tiny",
+         "--sensors=smell"],
+        capture_output=True, text=True, env=env, timeout=300,
+    )
+    assert bad.returncode != 0 and "sensors must be a non-empty subset" in bad.stderr
