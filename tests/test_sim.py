@@ -372,9 +372,9 @@ def test_record_vision_only_has_cameras_state_action_task(tmp_path):
     from lerobot_fuse.sim.recorder import record_dataset
 
     summary = record_dataset(
-        "tabletop", 1, tmp_path / "v", vision_only=True, progress=False, camera_height=32, camera_width=32
+        "bag", 1, tmp_path / "v", vision_only=True, progress=False, camera_height=32, camera_width=32
     )
-    dataset = LeRobotDataset("fuse_sim/tabletop_vision", root=tmp_path / "v")
+    dataset = LeRobotDataset("fuse_sim/bag_vision", root=tmp_path / "v")
     assert set(k for k in dataset.meta.features if k.startswith("observation.") or k == "action") == {
         "observation.images.primary",
         "observation.images.wrist",
@@ -418,3 +418,24 @@ def test_language_table_json_has_the_shared_shape(tmp_path):
         assert len(entry["commands"]) == len(entry["valid"]) == len(entry["rephrasings"]) == NUM_COMMANDS
         assert entry["valid"][audio] is False and entry["commands"][audio] == ""
         assert entry["valid"][0] is True
+
+
+def test_ambiguous_scenes_are_ambiguous_by_sight_and_unique_by_touch():
+    from lerobot_fuse.sim.objects import OBJECT_SETS
+
+    env = FuseSimEnv(task="tabletop", ambiguous_prob=1.0)
+    visual, tactile = COMMAND_ORDER.index("visual"), COMMAND_ORDER.index("tactile")
+    ambiguous = 0
+    for seed in range(40):
+        env.reset(seed=seed)
+        scene = env.scene
+        target = scene.objects[scene.target_index].spec
+        same_colour = [o.spec for o in scene.objects if o.spec is not target and o.spec.color == target.color]
+        if same_colour:
+            ambiguous += 1
+            assert not scene.unique_commands[visual] and scene.unique_commands[tactile]
+            assert all(s.material != target.material for s in same_colour)
+        assert scene.unique_commands[0]  # the simple instruction names the object
+    assert ambiguous >= 20
+    for task, sets in OBJECT_SETS.items():
+        assert not {s.name for s in sets["seen"]} & {s.name for s in sets["held_out"]}, task

@@ -95,8 +95,13 @@ class RecordingSummary:
         return self.frames / self.seconds if self.seconds > 0 else float("inf")
 
 
-def dataset_features(env: FuseSimEnv) -> dict[str, dict]:
-    """The LeRobotDataset feature specification of `env`'s recordings (the DESIGN section 3 schema)."""
+def dataset_features(env: FuseSimEnv, vision_only: bool = False) -> dict[str, dict]:
+    """The LeRobotDataset feature specification of `env`'s recordings (the DESIGN section 3 schema).
+
+    Args:
+        env: The simulator.
+        vision_only: Cameras, state and action only.
+    """
     camera = env.observation_space["pixels"]["primary"].shape
     features: dict[str, dict] = {
         "observation.images.primary": {"dtype": "video", "shape": camera, "names": IMAGE_NAMES},
@@ -104,7 +109,7 @@ def dataset_features(env: FuseSimEnv) -> dict[str, dict]:
         "observation.state": {"dtype": "float32", "shape": (STATE_DIM,), "names": STATE_NAMES},
         "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": ACTION_NAMES},
     }
-    if env.sensors == "all":
+    if env.sensors == "all" and not vision_only:
         tactile = env.observation_space["tactile_left"].shape
         for schema_key in TACTILE_KEYS.values():
             features[schema_key] = {"dtype": "image", "shape": tactile, "names": IMAGE_NAMES}
@@ -118,7 +123,7 @@ def dataset_features(env: FuseSimEnv) -> dict[str, dict]:
     return features
 
 
-def observation_to_frame(observation: dict, action: np.ndarray, task: str) -> dict:
+def observation_to_frame(observation: dict, action: np.ndarray, task: str, vision_only: bool = False) -> dict:
     """One LeRobotDataset frame (schema keys) from an env observation and the action taken after it."""
     frame = {
         "observation.images.primary": observation["pixels"]["primary"],
@@ -127,10 +132,9 @@ def observation_to_frame(observation: dict, action: np.ndarray, task: str) -> di
         "action": np.asarray(action, np.float32),
         "task": task,
     }
-    for env_key, schema_key in TACTILE_KEYS.items():
-        if env_key in observation:
-            frame[schema_key] = observation[env_key]
-    for env_key, schema_key in AUDIO_KEYS.items():
+    if vision_only:
+        return frame
+    for env_key, schema_key in {**TACTILE_KEYS, **AUDIO_KEYS}.items():
         if env_key in observation:
             frame[schema_key] = observation[env_key]
     return frame
@@ -196,12 +200,14 @@ def record_dataset(
     if root.exists():
         root.rmdir()  # LeRobotDataset.create makes the directory itself
     env_kwargs.setdefault("instruction", "simple")
-    env = FuseSimEnv(task=task, sensors="vision" if vision_only else "all", **env_kwargs)
+    # The expert may need touch and sound (the bag, the two-stage buttons) even when the data set
+    # leaves them out, so the simulator always renders every sensor.
+    env = FuseSimEnv(task=task, sensors="all", **env_kwargs)
     expert = ScriptedExpert(seed=seed)
     dataset = LeRobotDataset.create(
         repo_id=repo_id or f"fuse_sim/{task}{'_vision' if vision_only else ''}",
         fps=FPS,
-        features=dataset_features(env),
+        features=dataset_features(env, vision_only),
         root=root,
         robot_type="fuse_sim_kinematic_gripper",
         use_videos=True,
@@ -231,14 +237,14 @@ def record_dataset(
             info: dict = {}
             while not (terminated or truncated):
                 action = expert.act(observation)
-                buffer.append(observation_to_frame(observation, action, simple))
+                buffer.append(observation_to_frame(observation, action, simple, vision_only))
                 observation, _, terminated, truncated, info = env.step(action)
             if not info.get("is_success") and not keep_failures:
                 failed += 1
                 continue
             for frame in buffer:
                 dataset.add_frame(frame)
-            dataset.save_episode()
+            dataset.save_episode(parallel_encoding=False)
             if not vision_only:
                 merge_entry(language, env.scene.language_entry(), simple)
             frames_written += len(buffer)

@@ -197,6 +197,12 @@ def sample_tabletop(
         same_color = [s for s in others if s.color == target.color and s.material != target.material]
         if same_color and rng.random() < ambiguous_prob:
             chosen.append(same_color[int(rng.integers(len(same_color)))])
+            # Ambiguous by sight only: the rest share neither the target's colour nor its material.
+            others = [
+                s
+                for s in others
+                if s in chosen or (s.color != target.color and s.material != target.material)
+            ]
         for i in rng.permutation(len(others)):
             if len(chosen) == count:
                 break
