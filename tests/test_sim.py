@@ -13,11 +13,11 @@ from lerobot_fuse.sim import FuseSimEnv
 from lerobot_fuse.sim.audio import AudioStream, sound_bank
 from lerobot_fuse.sim.expert import (
     CameraOnlyBagPolicy,
+    PlanPolicy,
     ScriptedExpert,
     SoundClassifier,
     TactileMaterialClassifier,
     Waypoint,
-    _PlanPolicy,
     run_episode,
 )
 from lerobot_fuse.sim.objects import BUTTON_COLORS, MATERIAL_NAMES, SOUND_NAMES
@@ -25,6 +25,18 @@ from lerobot_fuse.sim.tactile import TactileRenderer
 from lerobot_fuse.sim.tasks import BAG_RIM_HEIGHT, TASKS
 
 ORACLE_EPISODES = 200
+
+
+def sim_main(argv: list[str]) -> int:
+    """Runs `lerobot-fuse sim ...` through the sim module's own `add_parser` (as the dispatcher does)."""
+    import argparse
+
+    from lerobot_fuse.sim.cli import add_parser
+
+    parser = argparse.ArgumentParser(prog="lerobot-fuse")
+    add_parser(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    return int(args.func(args) or 0)
 
 
 def _flatten(observation: dict) -> dict[str, np.ndarray]:
@@ -213,7 +225,7 @@ def test_expert_solves_the_other_tasks(task, variant):
     assert _success_rate(env, ScriptedExpert(seed=1), 20) >= 0.95
 
 
-class _GrabIndex(_PlanPolicy):
+class _GrabIndex(PlanPolicy):
     """Test policy: grasps object `index` and lifts it (or only touches it with `lift=False`)."""
 
     def __init__(self, index: int, lift: bool = True) -> None:
@@ -249,7 +261,7 @@ def test_scoring_success_partial_and_wrong_target():
 
 
 def test_pressing_another_button_is_a_wrong_target():
-    class PressFirstNonTarget(_PlanPolicy):
+    class PressFirstNonTarget(PlanPolicy):
         def _make_plan(self, scene):
             other = next(i for i in range(len(scene.buttons)) if i != scene.target_index)
             yield from self._press(scene.buttons[other].position)
@@ -326,11 +338,9 @@ def test_env_config_processor_maps_observations_onto_the_schema():
 def test_record_writes_the_schema_losslessly_with_its_language_table(tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from lerobot_fuse.cli import main
-
     root = tmp_path / "bag"
     args = ["sim", "record", "--task", "bag", "--episodes", "2", "--out", str(root), "--seed", "7"]
-    assert main(args + ["--camera-size", "32", "--tactile-size", "16", "--repo-id", "test/bag"]) == 0
+    assert sim_main(args + ["--camera-size", "32", "--tactile-size", "16", "--repo-id", "test/bag"]) == 0
     dataset = LeRobotDataset("test/bag", root=root)
     assert dataset.meta.fps == 5 and dataset.num_episodes == 2
     features = dataset.meta.features
@@ -363,7 +373,7 @@ def test_record_writes_the_schema_losslessly_with_its_language_table(tmp_path):
     assert len(entry.commands) == NUM_COMMANDS and entry.valid[COMMAND_ORDER.index("tactile")]
     assert set(table.instructions) == {dataset[i]["task"] for i in (0, len(dataset) - 1)}
     with pytest.raises(FileExistsError, match="not empty"):
-        main(args)
+        sim_main(args)
 
 
 def test_record_vision_only_has_cameras_state_action_task(tmp_path):
@@ -388,10 +398,8 @@ def test_record_vision_only_has_cameras_state_action_task(tmp_path):
 def test_render_writes_a_gif_of_every_sensor(tmp_path):
     from PIL import Image
 
-    from lerobot_fuse.cli import main
-
     out = tmp_path / "bag.gif"
-    assert main(["sim", "render", "--task", "bag", "--out", str(out), "--tile", "48"]) == 0
+    assert sim_main(["sim", "render", "--task", "bag", "--out", str(out), "--tile", "48"]) == 0
     gif = Image.open(out)
     assert gif.n_frames > 5
     assert gif.size[0] == 5 * 48  # primary, wrist, two tactile images, spectrogram

@@ -180,6 +180,12 @@ class FuseSimEnv(gym.Env):
     # ----------------------------------------------------------------------------------------------
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        """Samples a new scene from the seeded generator and returns (observation, info).
+
+        Args:
+            seed: Seeds the episode (scene, home jitter, tactile illumination, sound variants).
+            options: Unused (LeRobot passes its new-rollout marker here).
+        """
         super().reset(seed=seed)
         rng = self.np_random
         self.scene = sample_scene(
@@ -213,6 +219,11 @@ class FuseSimEnv(gym.Env):
         return observation, self._info()
 
     def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
+        """Applies one 7-D action; returns (observation, reward, terminated, truncated, info).
+
+        Raises:
+            ValueError: When the action is not 7 finite numbers.
+        """
         if self.scene is None:
             raise RuntimeError("FuseSimEnv.step called before reset")
         action = np.asarray(action, dtype=np.float32)
@@ -304,11 +315,9 @@ class FuseSimEnv(gym.Env):
         spec = placed.spec
         yaw = float(self.rpy[2])
         dx, dy = placed.position[0] - x, placed.position[1] - y
-        along = dx * np.cos(yaw) + dy * np.sin(yaw)
         across = -dx * np.sin(yaw) + dy * np.cos(yaw)
         u = float(np.clip(across / (spec.radius + 0.012), -1, 1))
         v = float(np.clip((z - placed.position[2] - spec.height / 2) / (spec.height / 2 + 0.01), -1, 1))
-        del along
         self.contact_uv = (u, v)
         if self.scene.target_kind == "object" and candidate == self.scene.target_index:
             self.touched_target = True

@@ -59,6 +59,7 @@ class TactileMaterialClassifier:
     """
 
     def __init__(self, height: int, width: int) -> None:
+        self.size = (height, width)
         renderer = TactileRenderer(height, width)
         background = renderer.backgrounds[0]
         centroids = []
@@ -118,8 +119,16 @@ class SoundClassifier:
         return self.sounds[int(np.argmin(distances))]
 
 
-class _PlanPolicy:
-    """Follows the waypoints of `_plan` with a proportional controller, optionally noisy."""
+class PlanPolicy:
+    """A scripted policy: follows the waypoints of `_make_plan` with a proportional controller.
+
+    Subclasses implement `_make_plan(scene)`, a generator of `Waypoint`s that may read
+    `self.observation` (the latest observation) between waypoints.
+
+    Args:
+        seed: Seed of the policy's own generator.
+        noise: Standard deviation (metres) of the noise added to long moves.
+    """
 
     def __init__(self, seed: int = 0, noise: float = 0.0) -> None:
         self.rng = np.random.default_rng(seed)
@@ -207,7 +216,7 @@ def resolve_button(scene: Scene, instruction: str) -> int:
     return matches[0]
 
 
-class ScriptedExpert(_PlanPolicy):
+class ScriptedExpert(PlanPolicy):
     """The multisensory expert of every task (see the module docstring).
 
     Args:
@@ -225,7 +234,7 @@ class ScriptedExpert(_PlanPolicy):
         super().reset(env, seed)
         tactile = self.env.tactile
         if tactile is not None and (
-            self._touch is None or self._touch.centroids.shape[1] != tactile.height * tactile.width * 3 + 3
+            self._touch is None or self._touch.size != (tactile.height, tactile.width)
         ):
             self._touch = TactileMaterialClassifier(tactile.height, tactile.width)
         if self.env.audio is not None and (
@@ -281,7 +290,7 @@ class ScriptedExpert(_PlanPolicy):
         yield from self._press(scene.buttons[matches[0]].position)
 
 
-class CameraOnlyBagPolicy(_PlanPolicy):
+class CameraOnlyBagPolicy(PlanPolicy):
     """Bag baseline that may only use what the cameras show: it picks a pocket at random and lifts.
 
     Args:
@@ -296,7 +305,7 @@ class CameraOnlyBagPolicy(_PlanPolicy):
         yield from self._grasp_and_lift(xy, BAG_PROBE_HEIGHT, BAG_APPROACH_HEIGHT)
 
 
-def run_episode(env, policy: _PlanPolicy, seed: int, max_steps: int | None = None) -> dict:
+def run_episode(env, policy: PlanPolicy, seed: int, max_steps: int | None = None) -> dict:
     """Runs one episode of `policy` on `env` from `env.reset(seed=seed)`.
 
     Returns:

@@ -45,8 +45,8 @@ def draw_object(image: np.ndarray, spec: ObjectSpec, center: np.ndarray, px_per_
     c = (int(round(cx * _SCALE)), int(round(cy * _SCALE)))
     if spec.shape == "disc":
         cv2.circle(image, c, int(round(radius * _SCALE)), color, -1, cv2.LINE_AA, SHIFT)
-        cv2.circle(image, (c[0] - int(radius * 4), c[1] - int(radius * 4)), int(radius * 5), (255, 255, 255), -1,
-                   cv2.LINE_AA, SHIFT)  # fmt: skip
+        highlight = (c[0] - int(radius * 4), c[1] - int(radius * 4))  # fixed-point: a quarter radius
+        cv2.circle(image, highlight, int(radius * 5), (255, 255, 255), -1, cv2.LINE_AA, SHIFT)
     elif spec.shape == "ellipse":
         axes = (int(round(radius * 1.3 * _SCALE)), int(round(radius * 0.8 * _SCALE)))
         cv2.ellipse(image, c, axes, 0, 0, 360, color, -1, cv2.LINE_AA, SHIFT)
@@ -68,8 +68,8 @@ def draw_object(image: np.ndarray, spec: ObjectSpec, center: np.ndarray, px_per_
         points = np.stack([np.cos(angles), np.sin(angles)], axis=1) * (radius * _BLOB)[:, None] + [cx, cy]
         cv2.fillPoly(image, [_pts(points)], color, cv2.LINE_AA, SHIFT)
     elif spec.shape == "keys":
-        cv2.circle(image, c, int(round(radius * 0.5 * _SCALE)), color, max(1, int(radius * 0.25)), cv2.LINE_AA,
-                   SHIFT)  # fmt: skip
+        ring = max(1, int(radius * 0.25))
+        cv2.circle(image, c, int(round(radius * 0.5 * _SCALE)), color, ring, cv2.LINE_AA, SHIFT)
         shaft = np.array([[0.3, -0.15], [1.3, -0.15], [1.3, 0.15], [0.3, 0.15]]) * radius + [cx, cy]
         cv2.fillConvexPoly(image, _pts(shaft), color, cv2.LINE_AA, SHIFT)
 
@@ -117,8 +117,8 @@ class SceneRenderer:
             cv2.circle(
                 hi, c, int(BUTTON_RADIUS * 1.25 * px_per_m * _SCALE), (70, 70, 75), -1, cv2.LINE_AA, SHIFT
             )
-            cv2.circle(hi, c, int(BUTTON_RADIUS * px_per_m * _SCALE), tuple(int(v) for v in rgb), -1,
-                       cv2.LINE_AA, SHIFT)  # fmt: skip
+            face = tuple(int(v) for v in rgb)
+            cv2.circle(hi, c, int(BUTTON_RADIUS * px_per_m * _SCALE), face, -1, cv2.LINE_AA, SHIFT)
         for i, placed in enumerate(scene.objects):
             if i == held or placed.in_bag:
                 continue
@@ -174,8 +174,8 @@ class SceneRenderer:
         x, y, z = (float(v) for v in ee_position)
         shadow = self.world_to_pixel(np.array([x, y]), self.height, self.width)
         axes = (int(0.03 * px_per_m * _SCALE), int(0.018 * px_per_m * _SCALE))
-        cv2.ellipse(primary, tuple(int(v) for v in _pts(shadow)), axes, 0, 0, 360, (90, 78, 60), -1, cv2.LINE_AA,
-                    SHIFT)  # fmt: skip
+        shadow_px = tuple(int(v) for v in _pts(shadow))
+        cv2.ellipse(primary, shadow_px, axes, 0, 0, 360, (90, 78, 60), -1, cv2.LINE_AA, SHIFT)
         grip = self.world_to_pixel(np.array([x, y]), self.height, self.width, z)
         in_bag_footprint = scene.has_bag and np.hypot(x - BAG_CENTER[0], y - BAG_CENTER[1]) < BAG_RADIUS
         # A held object still below the bag's rim is hidden by the bag, like the ones resting in it.
