@@ -1,0 +1,3 @@
+# @package policy
+# No FuSe encoder sizes (plain SmolVLA recipes).
+{}

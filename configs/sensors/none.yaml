@@ -1,0 +1,3 @@
+# @package policy
+# No new sensors (plain SmolVLA recipes).
+{}

@@ -1,0 +1,134 @@
+"""Running LeRobot's own training and evaluation in this process, and recording the equivalent commands.
+
+`lerobot-fuse reproduce` runs a dozen trainings and about fifty evaluations; paying LeRobot's import
+time (tens of seconds on a loaded 2-core machine) for each would dominate a small run, so each job
+is decoded with draccus exactly as `lerobot-train` / `lerobot-eval` decode their command lines and run
+through LeRobot's functions in this process. The equivalent command line of every job is appended to
+`DIR/commands.sh`, so any single result can be regenerated on its own.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Sequence
+from contextlib import nullcontext
+from pathlib import Path
+
+from lerobot_fuse.recipes.compose import as_lerobot_train_argv, format_command, recipe_args
+
+logger = logging.getLogger(__name__)
+
+
+def log_command(commands_file: Path | None, program: str, args: Sequence[str]) -> None:
+    """Appends `program args` to the run's command log (a shell script)."""
+    if commands_file is None:
+        return
+    commands_file.parent.mkdir(parents=True, exist_ok=True)
+    if not commands_file.exists():
+        commands_file.write_text(
+            "#!/bin/sh\n# The jobs of this lerobot-fuse reproduce run, in order.\nset -e\n"
+        )
+    with commands_file.open("a") as f:
+        f.write(format_command(args, program) + "\n")
+
+
+def run_train(
+    overrides: Sequence[str], config_dir: str | Path | None = None, commands_file: Path | None = None
+) -> list[str]:
+    """Trains a recipe with LeRobot's `train()` (see `lerobot_fuse.recipes.compose.train_recipe`).
+
+    Returns:
+        The `lerobot-train` arguments of the run.
+    """
+    from lerobot.scripts.lerobot_train import train
+
+    from lerobot_fuse.recipes.compose import decode_train_config
+
+    args = recipe_args(overrides, config_dir)
+    log_command(commands_file, "lerobot-train", args)
+    logger.info("training: %s", format_command(args))
+    with as_lerobot_train_argv(args):
+        train(decode_train_config(args))
+    return args
+
+
+def eval_args(
+    policy_path: str | Path,
+    env: dict[str, object],
+    n_episodes: int,
+    batch_size: int,
+    output_dir: str | Path,
+    seed: int = 1000,
+) -> list[str]:
+    """The `lerobot-eval` arguments of one evaluation on `fuse_sim` (CPU, synchronous vector env)."""
+    args = [f"--policy.path={policy_path}", "--env.type=fuse_sim"]
+    args += [f"--env.{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in env.items()]
+    args += [
+        f"--eval.n_episodes={n_episodes}",
+        f"--eval.batch_size={min(batch_size, n_episodes)}",
+        "--eval.use_async_envs=false",
+        "--policy.device=cpu",
+        f"--seed={seed}",
+        f"--output_dir={output_dir}",
+    ]
+    return args
+
+
+def run_eval(args: Sequence[str], videos: int = 0, commands_file: Path | None = None) -> dict:
+    """Runs one `lerobot-eval` job in this process and writes `eval_info.json` to its output dir.
+
+    The config is decoded with draccus as `lerobot-eval` decodes it, and the steps of LeRobot's
+    `eval_main` are taken with LeRobot's own functions (`make_env`, `make_policy`,
+    `make_pre_post_processors`, `make_env_pre_post_processors`, `eval_policy_all`); the one difference
+    is that only `videos` episodes are rendered (`eval_main` always renders 10).
+
+    Returns:
+        LeRobot's eval info (`overall`, `per_task`, `per_group`).
+    """
+    import draccus
+    import torch
+    from lerobot.configs import parser
+    from lerobot.configs.eval import EvalPipelineConfig
+    from lerobot.envs import close_envs, make_env, make_env_pre_post_processors
+    from lerobot.policies import make_policy, make_pre_post_processors
+    from lerobot.scripts.lerobot_eval import eval_policy_all
+    from lerobot.utils.random_utils import set_seed
+
+    log_command(commands_file, "lerobot-eval", args)
+    saved_argv = list(args)
+    with as_lerobot_train_argv(saved_argv):
+        cli_args = parser.filter_path_args(EvalPipelineConfig.__get_path_fields__(), saved_argv)
+        cfg = draccus.parse(config_class=EvalPipelineConfig, args=cli_args)
+    set_seed(cfg.seed)
+    output_dir = Path(cfg.output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    envs = make_env(cfg.env, n_envs=cfg.eval.batch_size, use_async_envs=cfg.eval.use_async_envs)
+    policy = make_policy(cfg=cfg.policy, env_cfg=cfg.env, rename_map=cfg.rename_map)
+    policy.eval()
+    preprocessor, postprocessor = make_pre_post_processors(
+        policy_cfg=cfg.policy,
+        pretrained_path=cfg.policy.pretrained_path,
+        preprocessor_overrides={
+            "device_processor": {"device": str(policy.config.device)},
+            "rename_observations_processor": {"rename_map": cfg.rename_map},
+        },
+    )
+    env_preprocessor, env_postprocessor = make_env_pre_post_processors(env_cfg=cfg.env, policy_cfg=cfg.policy)
+    with torch.no_grad(), nullcontext():
+        info = eval_policy_all(
+            envs=envs,
+            policy=policy,
+            env_preprocessor=env_preprocessor,
+            env_postprocessor=env_postprocessor,
+            preprocessor=preprocessor,
+            postprocessor=postprocessor,
+            n_episodes=cfg.eval.n_episodes,
+            max_episodes_rendered=videos,
+            videos_dir=output_dir / "videos" if videos else None,
+            start_seed=cfg.seed,
+            max_parallel_tasks=cfg.env.max_parallel_tasks,
+        )
+    close_envs(envs)
+    (output_dir / "eval_info.json").write_text(json.dumps(info, indent=2))
+    return info

@@ -1,0 +1,99 @@
+"""How big each `lerobot-fuse reproduce --scale` run is."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Scale:
+    """Sizes of one reproduction run.
+
+    Attributes:
+        name: "tiny", "small" or "paper".
+        vision_episodes: Vision-only demonstrations per training task (backbone pretraining).
+        multi_episodes: Multisensory demonstrations per training task (FuSe finetuning).
+        describe_episodes: Held-out multisensory episodes per task whose last frame is described.
+        pretrain_steps: Steps of the vision-only SmolVLA pretraining.
+        train_steps: Steps of each finetuning condition.
+        batch_size: Batch size of every training run.
+        eval_episodes: Episodes per evaluation setting and condition.
+        eval_batch_size: Parallel simulator copies of one evaluation.
+        two_stage_episodes: Episodes of the two-stage (press, describe, re-prompt) task per condition.
+        backbone: Recipe backbone the pretraining builds on ("tiny": `make-tiny-backbone`'s architecture,
+            random weights; "smolvla_base": the published checkpoint).
+        model_size: Recipe `model_size` of the FuSe encoders and heads.
+        camera_size: Simulator camera side (the tiny VLM sees 64x64 images).
+        warmup_steps: Learning-rate warmup of every run (the paper's 2k is longer than small runs).
+        lr: Peak learning rate.
+        videos: Evaluation episodes rendered to video per setting.
+    """
+
+    name: str
+    vision_episodes: int
+    multi_episodes: int
+    describe_episodes: int
+    pretrain_steps: int
+    train_steps: int
+    batch_size: int
+    eval_episodes: int
+    eval_batch_size: int
+    two_stage_episodes: int
+    backbone: str = "tiny"
+    model_size: str = "tiny"
+    camera_size: int = 64
+    warmup_steps: int = 2000
+    lr: float = 3e-4
+    videos: int = 0
+
+
+SCALES: dict[str, Scale] = {
+    # Every stage end to end in minutes (the test suite runs it).
+    "tiny": Scale(
+        name="tiny",
+        vision_episodes=1,
+        multi_episodes=1,
+        describe_episodes=1,
+        pretrain_steps=2,
+        train_steps=2,
+        batch_size=2,
+        eval_episodes=1,
+        eval_batch_size=1,
+        two_stage_episodes=1,
+        warmup_steps=1,
+    ),
+    # Designed for <= 2 h on a 2-core CPU; 50 episodes per task and condition.
+    "small": Scale(
+        name="small",
+        vision_episodes=40,
+        multi_episodes=20,
+        describe_episodes=6,
+        pretrain_steps=600,
+        train_steps=300,
+        batch_size=16,
+        eval_episodes=50,
+        eval_batch_size=25,
+        two_stage_episodes=50,
+        warmup_steps=50,
+        lr=1e-3,
+        videos=1,
+    ),
+    # The paper's step counts and batch size, from the published SmolVLA, for a GPU.
+    "paper": Scale(
+        name="paper",
+        vision_episodes=1000,
+        multi_episodes=1000,
+        describe_episodes=50,
+        pretrain_steps=50_000,
+        train_steps=50_000,
+        batch_size=1024,
+        eval_episodes=100,
+        eval_batch_size=50,
+        two_stage_episodes=100,
+        backbone="smolvla_base",
+        model_size="paper",
+        camera_size=224,
+        warmup_steps=2000,
+        videos=10,
+    ),
+}

@@ -1,0 +1,12 @@
+"""Stage names of `lerobot-fuse reproduce` (see `lerobot_fuse.recipes.reproduce`)."""
+
+STAGE_NAMES: tuple[str, ...] = (
+    "record_vision",
+    "pretrain",
+    "record_multisensory",
+    "train",
+    "evaluate",
+    "two_stage",
+    "describe",
+    "report",
+)
