@@ -447,3 +447,39 @@ def test_ambiguous_scenes_are_ambiguous_by_sight_and_unique_by_touch():
     assert ambiguous >= 20
     for task, sets in OBJECT_SETS.items():
         assert not {s.name for s in sets["seen"]} & {s.name for s in sets["held_out"]}, task
+
+
+def test_held_out_buttons_pair_every_colour_with_a_new_sound():
+    from lerobot_fuse.sim.objects import BUTTON_SOUND_OF
+
+    env = FuseSimEnv(task="buttons", objects="held_out", instruction="audio")
+    mappings = set()
+    for seed in range(20):
+        env.reset(seed=seed)
+        mapping = {b.color: b.sound for b in env.scene.buttons}
+        assert all(mapping[c] != BUTTON_SOUND_OF[c] for c in BUTTON_COLORS)
+        assert sorted(mapping.values()) == sorted(BUTTON_SOUND_OF.values())
+        mappings.add(tuple(sorted(mapping.items())))
+    assert len(mappings) > 10
+    assert _success_rate(env, ScriptedExpert(seed=0), 20) >= 0.95
+
+
+def test_recording_is_deterministic_under_a_seed(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_fuse.sim.recorder import record_dataset
+
+    roots = [tmp_path / "a", tmp_path / "b"]
+    for root in roots:
+        record_dataset("buttons", 2, root, seed=3, progress=False, camera_height=32, camera_width=32)
+    first, second = (LeRobotDataset("fuse_sim/buttons", root=root) for root in roots)
+    assert len(first) == len(second)
+    keys = ["observation.state", "action", "observation.audio.waveform", "observation.tactile.left"]
+    for index in range(len(first)):
+        a, b = first[index], second[index]
+        assert a["task"] == b["task"]
+        for key in keys:
+            assert torch.equal(a[key], b[key]), (index, key)
+    assert (roots[0] / "meta/fuse_language.json").read_text() == (
+        roots[1] / "meta/fuse_language.json"
+    ).read_text()

@@ -16,6 +16,7 @@ from lerobot_fuse.language import COMMAND_ORDER, InstructionEntry, button_comman
 from lerobot_fuse.sim.objects import (
     BUTTON_COLORS,
     BUTTON_SOUND_OF,
+    OBJECT_SPLITS,
     REFERENCE_BUTTON_COLOR,
     ObjectSpec,
     objects_for,
@@ -237,19 +238,28 @@ def _button_grid(rng: np.random.Generator, sound_of: dict[str, str], origin_y: f
     return buttons
 
 
-def sample_buttons(rng: np.random.Generator, instruction: str, shuffle_sounds: bool) -> Scene:
+def sample_buttons(
+    rng: np.random.Generator, instruction: str, shuffle_sounds: bool, split: str = "seen"
+) -> Scene:
     """Samples a `buttons` scene: six coloured buttons in a shuffled 2 x 3 grid.
 
     With `shuffle_sounds`, the colour-to-sound mapping is drawn per episode (so a sound-only command
-    cannot be answered from colour memory); otherwise it is the paper's fixed mapping.
+    cannot be answered from colour memory); otherwise it is the paper's fixed mapping. The held-out
+    split draws a mapping in which no colour keeps its seen sound (novel colour-sound pairs); "all"
+    draws any mapping.
     """
     if "tactile" in _required_modalities(instruction):
         raise ValueError(f"task buttons: buttons carry no tactile information, instruction {instruction!r}")
-    if shuffle_sounds:
+    if split not in OBJECT_SPLITS:
+        raise ValueError(f"sample_buttons: 'split' must be one of {OBJECT_SPLITS}, found {split!r}")
+    sound_of = dict(BUTTON_SOUND_OF)
+    if shuffle_sounds or split != "seen":
         sounds = [BUTTON_SOUND_OF[c] for c in BUTTON_COLORS]
-        sound_of = dict(zip(BUTTON_COLORS, [sounds[i] for i in rng.permutation(len(sounds))], strict=True))
-    else:
-        sound_of = dict(BUTTON_SOUND_OF)
+        while True:
+            order = rng.permutation(len(sounds))
+            if split != "held_out" or all(i != j for i, j in enumerate(order)):
+                break
+        sound_of = dict(zip(BUTTON_COLORS, [sounds[i] for i in order], strict=True))
     buttons = _button_grid(rng, sound_of, origin_y=-0.02)
     target_index = int(rng.integers(len(buttons)))
     target = buttons[target_index]
@@ -361,7 +371,7 @@ def sample_scene(
     if task == "bag":
         return sample_tabletop(rng, split, instruction, ambiguous_prob, bag=True)
     if task == "buttons":
-        return sample_buttons(rng, instruction, shuffle_button_sounds)
+        return sample_buttons(rng, instruction, shuffle_button_sounds, split)
     return sample_compositional(rng, split, instruction, compositional_variant)
 
 
