@@ -80,6 +80,10 @@ def test_observations_match_the_declared_spaces_and_schema_layout(task):
     assert env.observation_space.contains(observation)
     assert set(info) >= {"is_success", "is_partial_success", "is_wrong_target"}
     assert env.task_description and env.task == env.scene.commands[0]
+    # Gymnasium's own API checker (spaces, seeding determinism, reset/step contract).
+    from gymnasium.utils.env_checker import check_env
+
+    check_env(FuseSimEnv(task=task), skip_render_check=True)
 
 
 def test_vision_only_env_has_cameras_and_state_only():

@@ -133,8 +133,8 @@ class AudioStream:
         self._buffer[start:end] += gain * wave[: end - start]
 
     def window_view(self) -> np.ndarray:
-        """The trailing window (float32 (N,)); a copy, safe to keep."""
-        return self._buffer[: self.window].copy()
+        """The trailing window (float32 (N,), clipped to [-1, 1] like a microphone); a copy, safe to keep."""
+        return np.clip(self._buffer[: self.window], -1.0, 1.0)
 
 
 def band_energies(waveform: np.ndarray, sample_rate: int, bands: int = 32) -> np.ndarray:

@@ -143,7 +143,12 @@ class FuseSimEnv(gym.Env):
         camera_space = gym.spaces.Box(0, 255, (camera_height, camera_width, 3), np.uint8)
         spaces: dict[str, gym.Space] = {
             "pixels": gym.spaces.Dict({"primary": camera_space, "wrist": camera_space}),
-            "agent_pos": gym.spaces.Box(-np.inf, np.inf, (STATE_DIM,), np.float32),
+            "agent_pos": gym.spaces.Box(
+                np.concatenate([WORKSPACE_LOW, [-np.pi] * 3, [0.0]]).astype(np.float32),
+                np.concatenate([WORKSPACE_HIGH, [np.pi] * 3, [1.0]]).astype(np.float32),
+                (STATE_DIM,),
+                np.float32,
+            ),
         }
         if sensors == "all":
             tactile_space = gym.spaces.Box(0, 255, (tactile_height, tactile_width, 3), np.uint8)
@@ -154,7 +159,7 @@ class FuseSimEnv(gym.Env):
                 "tactile_right_background",
             ):
                 spaces[name] = tactile_space
-            spaces["audio_waveform"] = gym.spaces.Box(-np.inf, np.inf, (self.audio.window,), np.float32)
+            spaces["audio_waveform"] = gym.spaces.Box(-1.0, 1.0, (self.audio.window,), np.float32)
             spaces["audio_valid"] = gym.spaces.Box(0.0, 1.0, (1,), np.float32)
         self.observation_space = gym.spaces.Dict(spaces)
         low = np.array([-MAX_TRANSLATION] * 3 + [-MAX_ROTATION] * 3 + [0.0], np.float32)
