@@ -74,6 +74,7 @@ def two_stage_episodes(
     n_episodes: int,
     seed: int = 5000,
     camera_size: int = 64,
+    episode_length: int | None = None,
     out: str | Path | None = None,
 ) -> dict:
     """Runs the two-stage compositional task with a FuSe checkpoint.
@@ -83,6 +84,7 @@ def two_stage_episodes(
         n_episodes: Episodes to run (seeds `seed`, `seed + 1`, ...).
         seed: First episode seed.
         camera_size: Simulator camera side (as in training).
+        episode_length: Step limit of an episode (None: the task's default).
         out: Where to write the per-episode records as JSON (optional).
 
     Returns:
@@ -97,7 +99,7 @@ def two_stage_episodes(
 
     policy, preprocessor, postprocessor = _load(Path(policy_path))
     env_kwargs = dict(task="compositional", compositional_variant="button", camera_height=camera_size)
-    env_kwargs["camera_width"] = camera_size
+    env_kwargs.update(camera_width=camera_size, episode_length=episode_length)
     env = FuseSimEnv(**env_kwargs)
     env_preprocessor, env_postprocessor = FuseSimEnvConfig(
         task="compositional",

@@ -27,6 +27,9 @@ class Scale:
         warmup_steps: Learning-rate warmup of every run (the paper's 2k is longer than small runs).
         lr: Peak learning rate.
         videos: Evaluation episodes rendered to video per setting.
+        episode_length: Evaluation episode limit in steps; 0 keeps each task's default (tiny runs cut
+            episodes short: they test the plumbing, not the policy).
+        two_stage_conditions: Conditions run on the two-stage task (the paper: FuSe vs from scratch).
     """
 
     name: str
@@ -45,6 +48,8 @@ class Scale:
     warmup_steps: int = 2000
     lr: float = 3e-4
     videos: int = 0
+    episode_length: int = 0
+    two_stage_conditions: tuple[str, ...] = ("fuse", "scratch")
 
 
 SCALES: dict[str, Scale] = {
@@ -61,6 +66,8 @@ SCALES: dict[str, Scale] = {
         eval_batch_size=1,
         two_stage_episodes=1,
         warmup_steps=1,
+        episode_length=3,
+        two_stage_conditions=("fuse", "scratch", "no_aux", "contrastive_only", "generative_only"),
     ),
     # Designed for <= 2 h on a 2-core CPU; 50 episodes per task and condition.
     "small": Scale(

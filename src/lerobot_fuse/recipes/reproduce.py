@@ -1,0 +1,377 @@
+"""`lerobot-fuse reproduce --scale tiny|small|paper --out DIR`: the paper's experiments in `fuse_sim`.
+
+Stages (each writes `DIR/.done/<stage>` when finished; a rerun skips finished stages, and inside the
+long stages every finished training run or evaluation is kept):
+
+1. ``record_vision``: vision-only expert demonstrations of the training tasks (tabletop, bag, buttons);
+   ``pretrain``: plain SmolVLA (`experiment=pretrain_backbone`) trained on them, the stand-in for
+   large vision-only pretraining (tiny/small: `make-tiny-backbone`'s architecture, random weights).
+2. ``record_multisensory``: multisensory demonstrations of the same tasks (new seeds) and held-out
+   episodes for `describe`; ``train``: FuSe from the pretrained backbone, vision-only finetuning of it,
+   FuSe from scratch, FuSe without auxiliary losses, contrastive only, generative only (one recipe each).
+3. ``evaluate``: `lerobot-eval` of every condition on tabletop/bag (seen and held-out objects), buttons,
+   ambiguous tabletop scenes with a single-modality vs a multimodal instruction, and both compositional
+   tasks with their single prompt (zero-shot: no compositional demonstrations are recorded);
+   ``two_stage``: the multi-step task driven by `describe` (see `lerobot_fuse.recipes.evaluation`).
+4. ``describe``: exact-match score of generated descriptions per sensor combination.
+5. ``report``: `DIR/results.md`, `DIR/results.json`, `DIR/results.png`.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from lerobot_fuse.recipes.scales import SCALES, Scale
+from lerobot_fuse.recipes.stages import STAGE_NAMES
+
+logger = logging.getLogger(__name__)
+
+TRAIN_TASKS = ("tabletop", "bag", "buttons")
+CONDITIONS = ("fuse", "vision_only", "scratch", "no_aux", "contrastive_only", "generative_only")
+FUSE_CONDITIONS = tuple(c for c in CONDITIONS if c != "vision_only")
+# Evaluation settings: fuse_sim env options (`--env.*`) and a table label.
+EVAL_SETTINGS: dict[str, dict] = {
+    "tabletop_seen": {"label": "tabletop, seen", "env": {"task": "tabletop", "objects": "seen"}},
+    "tabletop_held_out": {"label": "tabletop, held-out", "env": {"task": "tabletop", "objects": "held_out"}},
+    "bag_seen": {"label": "bag, seen", "env": {"task": "bag", "objects": "seen"}},
+    "bag_held_out": {"label": "bag, held-out", "env": {"task": "bag", "objects": "held_out"}},
+    "buttons": {"label": "buttons", "env": {"task": "buttons"}},
+    "ambiguous_visual": {
+        "label": "ambiguous, visual instr.",
+        "env": {"task": "tabletop", "ambiguous_prob": 1.0, "instruction": "visual"},
+    },
+    "ambiguous_visual_tactile": {
+        "label": "ambiguous, visual+tactile instr.",
+        "env": {"task": "tabletop", "ambiguous_prob": 1.0, "instruction": "visual,tactile"},
+    },
+    "compositional_object": {
+        "label": "compositional: object by button sound",
+        "env": {"task": "compositional", "compositional_variant": "object"},
+    },
+    "compositional_button": {
+        "label": "compositional: same sound, one prompt",
+        "env": {"task": "compositional", "compositional_variant": "button"},
+    },
+}
+SEEDS = {"vision": 100_000, "multisensory": 0, "describe": 50_000, "eval": 1000, "two_stage": 5000}
+
+
+class ReproduceError(RuntimeError):
+    """A stage cannot run (a missing input, or a job that failed)."""
+
+
+class Run:
+    """Paths and settings of one reproduction run in `out`."""
+
+    def __init__(self, scale: Scale, out: Path, config_dir: str | Path | None = None) -> None:
+        self.scale = scale
+        self.out = out.resolve()
+        self.config_dir = config_dir
+        self.done_dir = self.out / ".done"
+        self.commands = self.out / "commands.sh"
+        self.backbone = self.out / "backbone"
+        self.pretrained = self.out / "train" / "pretrain" / "checkpoints" / "last" / "pretrained_model"
+
+    def data(self, name: str) -> Path:
+        return self.out / "data" / name
+
+    def checkpoint(self, condition: str) -> Path:
+        return self.out / "train" / condition / "checkpoints" / "last" / "pretrained_model"
+
+    def is_done(self, stage: str) -> bool:
+        return (self.done_dir / stage).is_file()
+
+    def mark_done(self, stage: str, seconds: float) -> None:
+        self.done_dir.mkdir(parents=True, exist_ok=True)
+        (self.done_dir / stage).write_text(
+            json.dumps({"seconds": round(seconds, 1), "finished": time.time()})
+        )
+
+    def common_train_overrides(self, steps: int, output_dir: Path) -> list[str]:
+        s = self.scale
+        return [
+            f"steps={steps}",
+            f"batch_size={s.batch_size}",
+            f"output_dir={output_dir}",
+            f"save_freq={steps}",
+            f"log_freq={max(1, min(50, steps // 10))}",
+            "num_workers=0",
+            "policy.device=cpu" if s.name != "paper" else "policy.device=cuda",
+            f"policy.scheduler_warmup_steps={min(s.warmup_steps, max(1, steps // 10))}",
+            f"policy.optimizer_lr={s.lr}",
+        ]
+
+
+def _record(
+    task: str, episodes: int, root: Path, repo_id: str, seed: int, vision_only: bool, scale: Scale
+) -> None:
+    from lerobot_fuse.sim.recorder import record_dataset
+
+    if root.exists():
+        shutil.rmtree(root)  # a part left by an interrupted run
+    record_dataset(
+        task,
+        episodes,
+        root,
+        repo_id=repo_id,
+        vision_only=vision_only,
+        seed=seed,
+        progress=False,
+        camera_height=scale.camera_size,
+        camera_width=scale.camera_size,
+    )
+
+
+def _merge(parts: list[tuple[str, Path]], repo_id: str, root: Path, with_language: bool) -> None:
+    """Aggregates per-task data sets into one with LeRobot's `aggregate_datasets` (+ the language tables)."""
+    from lerobot.datasets.aggregate import aggregate_datasets
+
+    from lerobot_fuse.language import LANGUAGE_TABLE_PATH, LanguageTable
+    from lerobot_fuse.sim.recorder import merge_entry
+
+    if root.exists():
+        shutil.rmtree(root)
+    aggregate_datasets([r for r, _ in parts], repo_id, roots=[p for _, p in parts], aggr_root=root)
+    if with_language:
+        entries: dict = {}
+        for _, path in parts:
+            for task, entry in LanguageTable.load(path / LANGUAGE_TABLE_PATH).instructions.items():
+                merge_entry(entries, entry, task)
+        LanguageTable(instructions=entries, extra={"generator": "fuse_sim", "sim_task": "multi"}).save(
+            root / LANGUAGE_TABLE_PATH
+        )
+
+
+def stage_record_vision(run: Run) -> None:
+    parts = []
+    for i, task in enumerate(TRAIN_TASKS):
+        root = run.data("parts") / f"vision_{task}"
+        repo = f"fuse_sim/{task}_vision"
+        seed = SEEDS["vision"] + 10_000 * i
+        _record(task, run.scale.vision_episodes, root, repo, seed, True, run.scale)
+        parts.append((repo, root))
+    _merge(parts, "fuse_sim/vision", run.data("vision"), with_language=False)
+
+
+def stage_pretrain(run: Run) -> None:
+    from lerobot_fuse.recipes.runners import run_train
+
+    if run.scale.backbone == "tiny":
+        from lerobot_fuse.tiny_backbone import make_tiny_backbone
+
+        if not (run.backbone / "config.json").is_file():
+            make_tiny_backbone(run.backbone)
+        overrides = [
+            "experiment=pretrain_backbone",
+            "backbone=tiny",
+            f"recipe.backbone.path={run.backbone}",
+        ]
+    else:
+        # From the published SmolVLA: vision-only finetuning on the simulator's scenes.
+        overrides = ["experiment=vision_only", "backbone=smolvla_base"]
+    output = run.out / "train" / "pretrain"
+    if output.exists():
+        shutil.rmtree(output)
+    overrides += ["dataset.repo_id=fuse_sim/vision", f"dataset.root={run.data('vision')}"]
+    overrides += run.common_train_overrides(run.scale.pretrain_steps, output)
+    run_train(overrides, run.config_dir, run.commands)
+
+
+def stage_record_multisensory(run: Run) -> None:
+    parts = []
+    for i, task in enumerate(TRAIN_TASKS):
+        root = run.data("parts") / f"multi_{task}"
+        repo = f"fuse_sim/{task}"
+        _record(
+            task, run.scale.multi_episodes, root, repo, SEEDS["multisensory"] + 10_000 * i, False, run.scale
+        )
+        parts.append((repo, root))
+    _merge(parts, "fuse_sim/multisensory", run.data("multisensory"), with_language=True)
+    held_out = []
+    for i, task in enumerate(TRAIN_TASKS):
+        root = run.data("parts") / f"describe_{task}"
+        repo = f"fuse_sim/{task}_describe"
+        _record(
+            task, run.scale.describe_episodes, root, repo, SEEDS["describe"] + 10_000 * i, False, run.scale
+        )
+        held_out.append((repo, root))
+    _merge(held_out, "fuse_sim/describe", run.data("describe"), with_language=True)
+
+
+def condition_overrides(run: Run, condition: str) -> list[str]:
+    """The recipe overrides of one finetuning condition."""
+    if not (run.pretrained / "config.json").is_file():
+        raise ReproduceError(
+            f"condition {condition}: no pretrained backbone at {run.pretrained} (stage pretrain)"
+        )
+    overrides = [
+        f"experiment={condition}",
+        "backbone=pretrained_sim",
+        f"recipe.backbone.path={run.pretrained}",
+    ]
+    if condition != "vision_only":
+        overrides.append(f"model_size={run.scale.model_size}")
+    overrides += ["dataset.repo_id=fuse_sim/multisensory", f"dataset.root={run.data('multisensory')}"]
+    return overrides + run.common_train_overrides(run.scale.train_steps, run.out / "train" / condition)
+
+
+def stage_train(run: Run) -> None:
+    from lerobot_fuse.recipes.runners import run_train
+
+    for condition in CONDITIONS:
+        if (run.checkpoint(condition) / "config.json").is_file():
+            logger.info("train: %s already trained, skipped", condition)
+            continue
+        output = run.out / "train" / condition
+        if output.exists():
+            shutil.rmtree(output)
+        start = time.perf_counter()
+        run_train(condition_overrides(run, condition), run.config_dir, run.commands)
+        logger.info("train: %s took %.0f s", condition, time.perf_counter() - start)
+
+
+def stage_evaluate(run: Run) -> None:
+    from lerobot_fuse.recipes.runners import eval_args, run_eval
+
+    for condition in CONDITIONS:
+        for setting, spec in EVAL_SETTINGS.items():
+            output = run.out / "eval" / condition / setting
+            if (output / "eval_info.json").is_file():
+                continue
+            if output.exists():
+                shutil.rmtree(output)
+            env = dict(spec["env"], camera_height=run.scale.camera_size, camera_width=run.scale.camera_size)
+            if run.scale.episode_length:
+                env["episode_length"] = run.scale.episode_length
+            if condition == "vision_only":
+                env["sensors"] = "vision"
+            args = eval_args(
+                run.checkpoint(condition),
+                env,
+                run.scale.eval_episodes,
+                run.scale.eval_batch_size,
+                output,
+                seed=SEEDS["eval"],
+            )
+            start = time.perf_counter()
+            run_eval(args, videos=run.scale.videos, commands_file=run.commands)
+            logger.info("evaluate: %s / %s took %.0f s", condition, setting, time.perf_counter() - start)
+
+
+def stage_two_stage(run: Run) -> None:
+    from lerobot_fuse.recipes.evaluation import two_stage_episodes
+
+    for condition in run.scale.two_stage_conditions:
+        out = run.out / "two_stage" / f"{condition}.json"
+        if out.is_file():
+            continue
+        two_stage_episodes(
+            run.checkpoint(condition),
+            run.scale.two_stage_episodes,
+            seed=SEEDS["two_stage"],
+            camera_size=run.scale.camera_size,
+            episode_length=run.scale.episode_length or None,
+            out=out,
+        )
+
+
+def stage_describe(run: Run) -> None:
+    from lerobot_fuse.recipes.evaluation import score_describe
+
+    for condition in FUSE_CONDITIONS:
+        out = run.out / "describe" / f"{condition}.json"
+        if not out.is_file():
+            score_describe(run.checkpoint(condition), run.data("describe"), "fuse_sim/describe", out=out)
+
+
+def stage_report(run: Run) -> None:
+    from lerobot_fuse.recipes.results import collect, write_markdown, write_plot
+
+    results = collect(run.out, EVAL_SETTINGS, list(CONDITIONS))
+    timings = {}
+    for stage in STAGE_NAMES:
+        marker = run.done_dir / stage
+        if marker.is_file():
+            timings[stage] = json.loads(marker.read_text())["seconds"]
+    results["scale"] = run.scale.__dict__
+    results["stage_seconds"] = timings
+    (run.out / "results.json").write_text(json.dumps(results, indent=2))
+    s = run.scale
+    header = (
+        f"# lerobot-fuse reproduce --scale {s.name}\n\n"
+        f"fuse_sim; {s.vision_episodes} vision-only and {s.multi_episodes} multisensory demonstrations per "
+        f"training task ({', '.join(TRAIN_TASKS)}); pretraining {s.pretrain_steps} steps, finetuning "
+        f"{s.train_steps} steps at batch {s.batch_size}; {s.eval_episodes} evaluation episodes per task and "
+        f"condition. Stage wall times (s): {', '.join(f'{k} {v:.0f}' for k, v in timings.items()) or 'n/a'}."
+    )
+    write_markdown(results, EVAL_SETTINGS, run.out / "results.md", header)
+    if not write_plot(results, EVAL_SETTINGS, run.out / "results.png", f"fuse_sim, --scale {s.name}"):
+        logger.warning("matplotlib is not installed: no results.png")
+
+
+STAGES = {
+    "record_vision": stage_record_vision,
+    "pretrain": stage_pretrain,
+    "record_multisensory": stage_record_multisensory,
+    "train": stage_train,
+    "evaluate": stage_evaluate,
+    "two_stage": stage_two_stage,
+    "describe": stage_describe,
+    "report": stage_report,
+}
+assert tuple(STAGES) == STAGE_NAMES
+
+
+def reproduce(
+    scale: str,
+    out: str | Path,
+    stages: Sequence[str] | None = None,
+    force: bool = False,
+    config_dir: str | Path | None = None,
+) -> dict[str, str]:
+    """Runs the reproduction stages in order, skipping those already done.
+
+    Args:
+        scale: "tiny", "small" or "paper" (see `lerobot_fuse.recipes.scales`).
+        out: Output folder; a rerun with the same folder resumes.
+        stages: Run only these (default: all). The report is always rewritten when it is among them.
+        force: Rerun the chosen stages even when marked done.
+        config_dir: The recipes folder.
+
+    Returns:
+        What happened to each stage: "ran" or "skipped".
+    """
+    if scale not in SCALES:
+        raise ReproduceError(f"--scale: expected one of {sorted(SCALES)}, found {scale!r}")
+    run = Run(SCALES[scale], Path(out), config_dir)
+    run.out.mkdir(parents=True, exist_ok=True)
+    marker = run.out / "scale.json"
+    if marker.is_file() and json.loads(marker.read_text())["name"] != scale:
+        found = json.loads(marker.read_text())["name"]
+        raise ReproduceError(f"--out {run.out} holds a --scale {found} run; found --scale {scale}")
+    marker.write_text(json.dumps(run.scale.__dict__))
+    chosen = list(stages) if stages else list(STAGE_NAMES)
+    unknown = [s for s in chosen if s not in STAGES]
+    if unknown:
+        raise ReproduceError(f"--stages: expected names from {list(STAGE_NAMES)}, found {unknown}")
+    status = {}
+    for stage in STAGE_NAMES:
+        if stage not in chosen:
+            continue
+        if run.is_done(stage) and not force:
+            logger.info("stage %s: done, skipped", stage)
+            status[stage] = "skipped"
+            continue
+        logger.info("stage %s: running", stage)
+        start = time.perf_counter()
+        STAGES[stage](run)
+        run.mark_done(stage, time.perf_counter() - start)
+        status[stage] = "ran"
+        logger.info("stage %s: done in %.0f s", stage, time.perf_counter() - start)
+    (run.out / "reproduce_status.json").write_text(json.dumps(status, indent=2))
+    return status

@@ -1,0 +1,118 @@
+"""`lerobot-fuse reproduce --scale tiny`: every stage end to end, well-formed tables, resuming skips stages."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from lerobot_fuse.recipes.reproduce import CONDITIONS, EVAL_SETTINGS, reproduce
+from lerobot_fuse.recipes.results import episode_outcomes, wilson_interval
+from lerobot_fuse.recipes.stages import STAGE_NAMES
+
+LEROBOT_FUSE = str(Path(sys.executable).with_name("lerobot-fuse"))
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("reproduce") / "tiny"
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "USE_TF": "0", "TOKENIZERS_PARALLELISM": "false"}
+    result = subprocess.run(
+        [LEROBOT_FUSE, "reproduce", "--scale", "tiny", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=1200,
+    )
+    assert result.returncode == 0, (result.stdout + result.stderr)[-4000:]
+    return out
+
+
+def test_every_stage_ran_and_left_its_outputs(tiny_run):
+    assert json.loads((tiny_run / "reproduce_status.json").read_text()) == dict.fromkeys(STAGE_NAMES, "ran")
+    # Stage 1: a plain SmolVLA pretrained with lerobot-train on vision-only demonstrations.
+    pretrained = json.loads(
+        (tiny_run / "train/pretrain/checkpoints/last/pretrained_model/config.json").read_text()
+    )
+    assert pretrained["type"] == "smolvla"
+    assert not any("tactile" in k or "audio" in k for k in pretrained["input_features"])
+    # Stage 2: six conditions, each what its recipe says.
+    policies = {
+        c: json.loads((tiny_run / f"train/{c}/checkpoints/last/pretrained_model/config.json").read_text())
+        for c in CONDITIONS
+    }
+    assert policies["vision_only"]["type"] == "smolvla"
+    assert (policies["no_aux"]["beta"], policies["no_aux"]["lambda_"]) == (0.0, 0.0)
+    assert (policies["contrastive_only"]["beta"], policies["generative_only"]["lambda_"]) == (0.0, 0.0)
+    assert policies["scratch"]["load_backbone_weights"] is False
+    assert policies["fuse"]["backbone_path"].endswith("train/pretrain/checkpoints/last/pretrained_model")
+    assert "observation.tactile.left" in policies["fuse"]["sensor_features"]
+    language = json.loads((tiny_run / "data/multisensory/meta/fuse_language.json").read_text())
+    tasks = language["instructions"]
+    assert any(t.startswith("Push the") for t in tasks) and any(t.startswith("Grab the") for t in tasks)
+    # Stage 3: one lerobot-eval per condition and setting, with the episodes asked for.
+    for condition in CONDITIONS:
+        for setting in EVAL_SETTINGS:
+            info = json.loads((tiny_run / f"eval/{condition}/{setting}/eval_info.json").read_text())
+            assert episode_outcomes(info)[0] == 1
+    commands = (tiny_run / "commands.sh").read_text().splitlines()
+    assert sum(line.startswith("lerobot-eval ") for line in commands) == len(CONDITIONS) * len(EVAL_SETTINGS)
+    assert sum(line.startswith("lerobot-train ") for line in commands) == 1 + len(CONDITIONS)
+    assert any("--policy.type=smolvla" in line for line in commands)
+    two_stage = json.loads((tiny_run / "two_stage/fuse.json").read_text())
+    assert two_stage["n_episodes"] == 1 and len(two_stage["episodes"]) == 1
+    # Stage 4: every description of the held-out frames was scored against a valid command.
+    describe = json.loads((tiny_run / "describe/fuse.json").read_text())
+    assert describe["records"] and all(r["target"] for r in describe["records"])
+    assert sum(v["n"] for v in describe["per_combination"].values()) == len(describe["records"])
+
+
+def test_results_tables_are_well_formed(tiny_run):
+    text = (tiny_run / "results.md").read_text()
+    table = [line for line in text.splitlines() if line.startswith("| ") and "---" not in line]
+    header = table[0].split("|")[1:-1]
+    assert [h.strip() for h in header[:2]] == ["task", "n"] and len(header) == 2 + len(CONDITIONS)
+    rows = {line.split("|")[1].strip(): line.split("|")[2:-1] for line in table[1 : 1 + len(EVAL_SETTINGS)]}
+    assert list(rows) == [spec["label"] for spec in EVAL_SETTINGS.values()]
+    results = json.loads((tiny_run / "results.json").read_text())
+    for setting, spec in EVAL_SETTINGS.items():
+        cells = rows[spec["label"]]
+        assert cells[0].strip() == "1"
+        for condition, cell in zip(CONDITIONS, cells[1:], strict=True):
+            r = results["evaluate"][setting][condition]
+            low, high = wilson_interval(r["success"], r["n"])
+            expected = f"{100 * r['success'] / r['n']:.0f}% [{100 * low:.0f}, {100 * high:.0f}]"
+            assert cell.strip().startswith(expected), (cell, expected)
+    assert "## Two-stage compositional task" in text and "## describe: exact attribute match" in text
+    assert re.search(r"Stage wall times \(s\): record_vision \d+", text)
+    png = (tiny_run / "results.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
+
+
+def test_rerun_skips_finished_stages_and_resumes_unfinished_ones(tiny_run):
+    assert reproduce("tiny", tiny_run) == dict.fromkeys(STAGE_NAMES, "skipped")
+    # An interrupted run: the report stage never finished, one evaluation never ran.
+    (tiny_run / ".done" / "report").unlink()
+    (tiny_run / ".done" / "evaluate").unlink()
+    (tiny_run / "results.md").unlink()
+    kept = tiny_run / "eval/fuse/buttons/eval_info.json"
+    before = kept.stat().st_mtime_ns
+    (tiny_run / "eval/scratch/bag_seen/eval_info.json").unlink()
+    status = reproduce("tiny", tiny_run)
+    assert status == {**dict.fromkeys(STAGE_NAMES, "skipped"), "evaluate": "ran", "report": "ran"}
+    assert (tiny_run / "eval/scratch/bag_seen/eval_info.json").is_file()
+    assert kept.stat().st_mtime_ns == before  # finished evaluations were kept, not rerun
+    assert (tiny_run / "results.md").is_file()
+    with pytest.raises(RuntimeError, match="holds a --scale tiny run"):
+        reproduce("small", tiny_run)
+
+
+def test_wilson_interval_matches_the_textbook_values():
+    low, high = wilson_interval(5, 10)
+    assert (round(low, 3), round(high, 3)) == (0.237, 0.763)
+    assert wilson_interval(0, 0) == (0.0, 1.0)
