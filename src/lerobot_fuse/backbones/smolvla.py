@@ -170,7 +170,7 @@ class SmolVLABackbone(Backbone):
     ) -> Tensor:
         action_dim = actions.shape[-1]
         actions = self.pad_actions(actions)
-        noise = self.flow.sample_noise(actions.shape, actions.device) if noise is None else noise
+        noise = self.flow.sample_noise(actions.shape, actions.device) if noise is None else self.pad_actions(noise)
         time = self.flow.sample_time(actions.shape[0], actions.device) if time is None else time
         t = time[:, None, None]
         noisy = t * noise + (1 - t) * actions
