@@ -238,6 +238,7 @@ def stage_train(run: Run) -> None:
 def stage_evaluate(run: Run) -> None:
     from lerobot_fuse.recipes.runners import eval_args, run_eval
 
+    cache: dict = {}
     for condition in CONDITIONS:
         for setting, spec in EVAL_SETTINGS.items():
             output = run.out / "eval" / condition / setting
@@ -259,7 +260,7 @@ def stage_evaluate(run: Run) -> None:
                 seed=SEEDS["eval"],
             )
             start = time.perf_counter()
-            run_eval(args, videos=run.scale.videos, commands_file=run.commands)
+            run_eval(args, videos=run.scale.videos, commands_file=run.commands, policy_cache=cache)
             logger.info("evaluate: %s / %s took %.0f s", condition, setting, time.perf_counter() - start)
 
 

@@ -75,13 +75,16 @@ def eval_args(
     return args
 
 
-def run_eval(args: Sequence[str], videos: int = 0, commands_file: Path | None = None) -> dict:
+def run_eval(
+    args: Sequence[str], videos: int = 0, commands_file: Path | None = None, policy_cache: dict | None = None
+) -> dict:
     """Runs one `lerobot-eval` job in this process and writes `eval_info.json` to its output dir.
 
     The config is decoded with draccus as `lerobot-eval` decodes it, and the steps of LeRobot's
     `eval_main` are taken with LeRobot's own functions (`make_env`, `make_policy`,
     `make_pre_post_processors`, `make_env_pre_post_processors`, `eval_policy_all`); the one difference
-    is that only `videos` episodes are rendered (`eval_main` always renders 10).
+    is that only `videos` episodes are rendered (`eval_main` always renders 10). With `policy_cache`,
+    the policy and its processors built for a checkpoint are reused by later evaluations of it.
 
     Returns:
         LeRobot's eval info (`overall`, `per_task`, `per_group`).
@@ -104,16 +107,23 @@ def run_eval(args: Sequence[str], videos: int = 0, commands_file: Path | None = 
     output_dir = Path(cfg.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     envs = make_env(cfg.env, n_envs=cfg.eval.batch_size, use_async_envs=cfg.eval.use_async_envs)
-    policy = make_policy(cfg=cfg.policy, env_cfg=cfg.env, rename_map=cfg.rename_map)
+    key = str(cfg.policy.pretrained_path)
+    if policy_cache is not None and key in policy_cache:
+        policy, preprocessor, postprocessor = policy_cache[key]
+    else:
+        policy = make_policy(cfg=cfg.policy, env_cfg=cfg.env, rename_map=cfg.rename_map)
+        preprocessor, postprocessor = make_pre_post_processors(
+            policy_cfg=cfg.policy,
+            pretrained_path=cfg.policy.pretrained_path,
+            preprocessor_overrides={
+                "device_processor": {"device": str(policy.config.device)},
+                "rename_observations_processor": {"rename_map": cfg.rename_map},
+            },
+        )
+        if policy_cache is not None:
+            policy_cache.clear()  # one checkpoint at a time
+            policy_cache[key] = (policy, preprocessor, postprocessor)
     policy.eval()
-    preprocessor, postprocessor = make_pre_post_processors(
-        policy_cfg=cfg.policy,
-        pretrained_path=cfg.policy.pretrained_path,
-        preprocessor_overrides={
-            "device_processor": {"device": str(policy.config.device)},
-            "rename_observations_processor": {"rename_map": cfg.rename_map},
-        },
-    )
     env_preprocessor, env_postprocessor = make_env_pre_post_processors(env_cfg=cfg.env, policy_cfg=cfg.policy)
     with torch.no_grad(), nullcontext():
         info = eval_policy_all(

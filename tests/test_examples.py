@@ -1,0 +1,104 @@
+"""The examples in examples/, each run at tiny size on a FuSe checkpoint trained by the finetuning example."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def load_example(name: str):
+    spec = importlib.util.spec_from_file_location(f"example_{name}", EXAMPLES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def checkpoint(backbone_dir, tmp_path_factory) -> Path:
+    from lerobot_fuse.sim.recorder import record_dataset
+
+    root = tmp_path_factory.mktemp("examples")
+    record_dataset("tabletop", 1, root / "data", repo_id="sim/tabletop", progress=False)
+    out = root / "train"
+    command = [
+        sys.executable,
+        str(EXAMPLES / "finetune_smolvla_base.py"),
+        "--dataset-repo-id=sim/tabletop",
+        f"--dataset-root={root / 'data'}",
+        f"--output-dir={out}",
+        f"--tiny-backbone={backbone_dir}",
+        "steps=2",
+        "save_freq=2",
+        "log_freq=1",
+    ]
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "USE_TF": "0", "TOKENIZERS_PARALLELISM": "false"}
+    result = subprocess.run(command, capture_output=True, text=True, env=env, timeout=600)
+    assert result.returncode == 0, (result.stdout + result.stderr)[-3000:]
+    assert "loss_generative:" in result.stdout + result.stderr
+    return out / "checkpoints" / "last" / "pretrained_model"
+
+
+def test_finetune_example_prints_the_paper_run_from_smolvla_base(capsys):
+    example = load_example("finetune_smolvla_base")
+    argv = ["--dataset-repo-id=local/digit_dataset", "--dataset-root=d", "--output-dir=o", "--print-command"]
+    assert example.main(argv) == 0
+    command = capsys.readouterr().out
+    for part in (
+        "--policy.type=fuse",
+        "--policy.backbone_path=lerobot/smolvla_base",
+        "--batch_size=1024",
+        "--steps=50000",
+        "--policy.tactile_encoder=vit_small_patch16_224",
+        "--dataset.root=d",
+    ):
+        assert part in command
+
+
+def test_finetune_example_trains_a_fuse_checkpoint(checkpoint):
+    config = json.loads((checkpoint / "config.json").read_text())
+    assert config["type"] == "fuse" and config["generative_width"] == 32
+    assert (checkpoint / "model.safetensors").is_file()
+
+
+def test_describe_grasp_prints_a_description_per_sensor_combination(checkpoint, capsys):
+    assert load_example("describe_grasp").main(["--policy", str(checkpoint)]) == 0
+    out = capsys.readouterr().out
+    assert "holding: True" in out
+    lines = [line for line in out.splitlines() if "trained target" in line]
+    assert [line.split(":")[0].strip() for line in lines] == [
+        "tactile",
+        "audio",
+        "tactile,audio",
+        "visual,tactile,audio",
+    ]
+    assert re.search(r"tactile: '.*'  \(trained target: 'Grab the object that feels [a-z, ]+\.'\)", out)
+
+
+def test_multimodal_prompting_evaluates_both_instructions(checkpoint, tmp_path, capsys):
+    argv = ["--policy", str(checkpoint), "--episodes", "1", "--episode-length", "3", "--out", str(tmp_path)]
+    assert load_example("multimodal_prompting").main(argv) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"instruction=visual: success [01]/1", out)
+    assert re.search(r"instruction=visual,tactile: success [01]/1", out)
+    info = json.loads((tmp_path / "visual_tactile" / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 1
+
+
+def test_two_stage_example_writes_its_episode_records(checkpoint, tmp_path, capsys):
+    out = tmp_path / "two_stage.json"
+    argv = ["--policy", str(checkpoint), "--episodes", "1", "--episode-length", "3", "--out", str(out)]
+    assert load_example("two_stage_compositional").main(argv) == 0
+    result = json.loads(out.read_text())
+    episode = result["episodes"][0]
+    assert result["n_episodes"] == 1 and episode["steps"] == 3
+    assert episode["expected_sound"] in {"whistling", "rap", "barking", "piano", "metal", "squeaking"}
+    assert "full task" in capsys.readouterr().out
