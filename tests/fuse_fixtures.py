@@ -9,6 +9,7 @@ import torch
 from lerobot.configs import FeatureType, PolicyFeature
 
 from lerobot_fuse.language import InstructionEntry, LanguageTable, button_commands, template_commands
+from lerobot_fuse.tiny_backbone import CPU_FUSE_OVERRIDES
 
 CAMERA = "observation.images.primary"
 TACTILE = ("observation.tactile.left", "observation.tactile.right")
@@ -26,28 +27,7 @@ TASKS = {
 }
 
 # Small encoders and heads so a training step takes well under a second on a CPU.
-TINY_OVERRIDES = dict(
-    tactile_encoder="vit_tiny_patch16_224",
-    tactile_size=32,
-    tactile_encoder_width=32,
-    tactile_encoder_depth=1,
-    audio_sample_rate=SAMPLE_RATE,
-    audio_n_fft=256,
-    audio_n_mels=32,
-    audio_frames=32,
-    audio_encoder_layers=(1, 1, 1, 1),
-    audio_encoder_channels=(16, 16, 32, 32),
-    audio_encoder_groups=4,
-    audio_tokens=4,
-    num_readout_tokens=4,
-    pooling_heads=4,
-    contrastive_dim=16,
-    generative_width=32,
-    generative_heads=2,
-    generative_layers=1,
-    max_description_length=24,
-)
-
+TINY_OVERRIDES = dict(CPU_FUSE_OVERRIDES, audio_sample_rate=SAMPLE_RATE)
 
 def input_features() -> dict[str, PolicyFeature]:
     visual, state = FeatureType.VISUAL, FeatureType.STATE

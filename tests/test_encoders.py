@@ -6,6 +6,7 @@ import pytest
 import timm
 import torch
 import torch.nn.functional as F  # noqa: N812
+from lerobot.processor import TransitionKey
 
 from lerobot_fuse.encoders import (
     AudioEncoder,
@@ -15,7 +16,6 @@ from lerobot_fuse.encoders import (
     load_tvl_weights,
 )
 from lerobot_fuse.policy.processor_fuse import FuseTactileProcessorStep
-from lerobot.processor import TransitionKey
 
 
 def tiny_tactile(**kwargs) -> TactileEncoder:

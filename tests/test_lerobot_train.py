@@ -8,18 +8,11 @@ from pathlib import Path
 
 import pytest
 import torch
-from fuse_fixtures import TINY_OVERRIDES, raw_batch
+from fuse_fixtures import SAMPLE_RATE, raw_batch
+
+from lerobot_fuse.tiny_backbone import cpu_policy_flags
 
 LEROBOT_TRAIN = str(Path(sys.executable).with_name("lerobot-train"))
-
-
-def policy_flags(overrides: dict) -> list[str]:
-    flags = []
-    for key, value in overrides.items():
-        if isinstance(value, tuple):
-            value = "[" + ",".join(map(str, value)) + "]"
-        flags.append(f"--policy.{key}={value}")
-    return flags
 
 
 def run_train(args: list[str]) -> str:
@@ -48,7 +41,7 @@ def trained_run(backbone_dir, dataset_root, tmp_path_factory) -> Path:
             "--num_workers=0",
             "--wandb.enable=false",
             f"--output_dir={out}",
-            *policy_flags(TINY_OVERRIDES),
+            *cpu_policy_flags(audio_sample_rate=SAMPLE_RATE),
         ]
     )
     for part in ("loss_bc:", "loss_generative:", "loss_contrastive:"):

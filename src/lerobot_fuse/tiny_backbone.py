@@ -16,6 +16,40 @@ from pathlib import Path
 from lerobot_fuse.language import COMMAND_ORDER, button_commands, rephrase, template_commands
 
 VLM_SUBDIR = "vlm"
+
+# FuSe settings that pair with the tiny backbone: small tactile/audio encoders and heads, so a training
+# step takes a fraction of a second on a CPU (the paper's ViT-S/16 and ResNet-26 dominate otherwise).
+# Give them as `--policy.<name>=<value>` to lerobot-train (see `cpu_policy_flags`).
+CPU_FUSE_OVERRIDES: dict = dict(
+    tactile_encoder="vit_tiny_patch16_224",
+    tactile_size=32,
+    tactile_encoder_width=32,
+    tactile_encoder_depth=1,
+    audio_n_fft=256,
+    audio_n_mels=32,
+    audio_frames=32,
+    audio_encoder_layers=(1, 1, 1, 1),
+    audio_encoder_channels=(16, 16, 32, 32),
+    audio_encoder_groups=4,
+    audio_tokens=4,
+    num_readout_tokens=4,
+    pooling_heads=4,
+    contrastive_dim=16,
+    generative_width=32,
+    generative_heads=2,
+    generative_layers=1,
+    max_description_length=24,
+)
+
+
+def cpu_policy_flags(**extra) -> list[str]:
+    """`CPU_FUSE_OVERRIDES` (updated with `extra`) as lerobot-train command-line flags."""
+    flags = []
+    for key, value in {**CPU_FUSE_OVERRIDES, **extra}.items():
+        if isinstance(value, tuple | list):
+            value = "[" + ",".join(map(str, value)) + "]"
+        flags.append(f"--policy.{key}={value}")
+    return flags
 IMAGE_SPECIAL_TOKENS = {
     "fake_image_token": "<fake_token_around_image>",
     "image_token": "<image>",
