@@ -1,6 +1,8 @@
 # Each target creates .venv/ with a Python 3.12 interpreter on a fresh machine (LeRobot 0.6.1 needs 3.12;
 # the default python3 here is 3.11), installs the project editable with its test extras, then runs.
-PYTHON312 ?= $(shell command -v python3.12 2>/dev/null || ls -d $$HOME/.pyenv/versions/3.12*/bin/python3.12 2>/dev/null | tail -n 1)
+# The first candidate that really runs 3.12 (a pyenv shim on the PATH may exist without working).
+PYTHON312 ?= $(shell for c in $$(ls -d $$HOME/.pyenv/versions/3.12*/bin/python3.12 2>/dev/null) $$(command -v python3.12); do \
+	"$$c" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 12))' 2>/dev/null && { echo "$$c"; break; }; done)
 VENV := .venv
 PY := $(VENV)/bin/python
 export HF_HUB_OFFLINE := 1
