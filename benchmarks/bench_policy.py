@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import multiprocessing as mp
 import os
-import resource
 import statistics
 import sys
 import tempfile
@@ -84,8 +83,12 @@ def build(kind: str, backbone: Path, encoders: str, device: str):
     if encoders == "small":
         overrides["tactile_size"] = 32
     config = FuseConfig(
-        backbone_path=str(backbone), device=device, push_to_hub=False, input_features=inputs,
-        output_features=outputs, **overrides,
+        backbone_path=str(backbone),
+        device=device,
+        push_to_hub=False,
+        input_features=inputs,
+        output_features=outputs,
+        **overrides,
     )
     policy = FusePolicy(config)
     pre, _ = make_fuse_pre_post_processors(config)
@@ -161,7 +164,9 @@ def _peak_child(kind: str, backbone: str, encoders: str, device: str, batch_size
     import psutil
 
     policy, pre = build(kind, Path(backbone), encoders, device)
-    side = (policy.config if kind == "smolvla" else policy.model.backbone.smolvla_config).resize_imgs_with_padding[0]
+    side = (
+        policy.config if kind == "smolvla" else policy.model.backbone.smolvla_config
+    ).resize_imgs_with_padding[0]
     batch = pre(make_batch(batch_size, side))
     optimizer = torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=1e-4)
     if device.startswith("cuda"):
@@ -179,7 +184,9 @@ def _peak_child(kind: str, backbone: str, encoders: str, device: str, batch_size
 def peak_memory_mb(kind: str, backbone: Path, encoders: str, device: str, batch_size: int) -> float:
     context = mp.get_context("spawn")
     queue = context.Queue()
-    child = context.Process(target=_peak_child, args=(kind, str(backbone), encoders, device, batch_size, queue))
+    child = context.Process(
+        target=_peak_child, args=(kind, str(backbone), encoders, device, batch_size, queue)
+    )
     child.start()
     child.join()
     if child.exitcode != 0:
@@ -211,7 +218,9 @@ def run(size: str, encoders: str, batch_size: int, reps: int, device: str, workd
                 times[(kind, "train")].append(step)
                 times[(kind, "act")].append(act)
     memory = {kind: peak_memory_mb(kind, backbone, encoders, device, batch_size) for kind in policies}
-    params = {kind: sum(p.numel() for p in policy.parameters()) / 1e6 for kind, (policy, _) in policies.items()}
+    params = {
+        kind: sum(p.numel() for p in policy.parameters()) / 1e6 for kind, (policy, _) in policies.items()
+    }
     rows = []
     for what, unit in (("train", "train step (s)"), ("act", "select_action (s)")):
         base = statistics.median(times[("smolvla", what)])
@@ -238,7 +247,10 @@ def main() -> None:
     parser.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "lerobot_fuse_bench")
     args = parser.parse_args()
     args.workdir.mkdir(parents=True, exist_ok=True)
-    print(f"device={args.device} batch={args.batch} reps={args.reps} torch_threads={torch.get_num_threads()}", flush=True)
+    print(
+        f"device={args.device} batch={args.batch} reps={args.reps} torch_threads={torch.get_num_threads()}",
+        flush=True,
+    )
     print("| backbone | encoders | measure | SmolVLA | FuSe | FuSe / SmolVLA |")
     print("| --- | --- | --- | --- | --- | --- |")
     for size in args.sizes:

@@ -19,7 +19,9 @@ import sys
 from pathlib import Path
 
 BIN = Path(sys.executable).parent
-LOSS_PATTERN = re.compile(r"step:(\d+) .*?loss_bc:([\d.]+) loss_generative:([\d.]+) loss_contrastive:([\d.]+)")
+LOSS_PATTERN = re.compile(
+    r"step:(\d+) .*?loss_bc:([\d.]+) loss_generative:([\d.]+) loss_contrastive:([\d.]+)"
+)
 
 
 def run(command: list[str], log: Path | None = None) -> str:
@@ -27,7 +29,9 @@ def run(command: list[str], log: Path | None = None) -> str:
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "USE_TF": "0", "TOKENIZERS_PARALLELISM": "false"}
     print("$", " ".join(command), flush=True)
     lines = []
-    with subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env) as proc:
+    with subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
+    ) as proc:
         for line in proc.stdout:
             lines.append(line)
             if "step:" in line or "Recording" in line or "Error" in line or "FuSe" in line:
@@ -35,7 +39,9 @@ def run(command: list[str], log: Path | None = None) -> str:
     if log is not None:
         log.write_text("".join(lines))
     if proc.returncode:
-        sys.exit(f"command failed with exit code {proc.returncode}: {' '.join(command)}\n{''.join(lines[-40:])}")
+        sys.exit(
+            f"command failed with exit code {proc.returncode}: {' '.join(command)}\n{''.join(lines[-40:])}"
+        )
     return "".join(lines)
 
 
@@ -76,19 +82,45 @@ def main() -> None:
     if not (backbone / "config.json").exists():
         run([str(BIN / "lerobot-fuse"), "make-tiny-backbone", str(backbone)])
     if not (data / "meta" / "info.json").exists():
-        run([str(BIN / "lerobot-fuse"), "sim", "record", "--task", "bag", "--episodes", str(args.episodes),
-             "--out", str(data), "--repo-id", "fuse_sim/bag", "--seed", "0"])
+        run(
+            [
+                str(BIN / "lerobot-fuse"),
+                "sim",
+                "record",
+                "--task",
+                "bag",
+                "--episodes",
+                str(args.episodes),
+                "--out",
+                str(data),
+                "--repo-id",
+                "fuse_sim/bag",
+                "--seed",
+                "0",
+            ]
+        )
     checkpoint = train / "checkpoints" / "last" / "pretrained_model"
     if not checkpoint.exists():
         from lerobot_fuse.tiny_backbone import cpu_policy_flags
 
         run(
             [
-                str(BIN / "lerobot-train"), "--policy.type=fuse", f"--policy.backbone_path={backbone}",
-                "--dataset.repo_id=fuse_sim/bag", f"--dataset.root={data}", "--policy.push_to_hub=false",
-                "--policy.device=cpu", f"--steps={args.steps}", f"--batch_size={args.batch_size}",
-                "--log_freq=10", f"--save_freq={args.steps}", "--num_workers=0", "--wandb.enable=false",
-                "--policy.scheduler_warmup_steps=20", "--policy.optimizer_lr=1e-3", f"--output_dir={train}",
+                str(BIN / "lerobot-train"),
+                "--policy.type=fuse",
+                f"--policy.backbone_path={backbone}",
+                "--dataset.repo_id=fuse_sim/bag",
+                f"--dataset.root={data}",
+                "--policy.push_to_hub=false",
+                "--policy.device=cpu",
+                f"--steps={args.steps}",
+                f"--batch_size={args.batch_size}",
+                "--log_freq=10",
+                f"--save_freq={args.steps}",
+                "--num_workers=0",
+                "--wandb.enable=false",
+                "--policy.scheduler_warmup_steps=20",
+                "--policy.optimizer_lr=1e-3",
+                f"--output_dir={train}",
                 *cpu_policy_flags(audio_sample_rate=8000),
             ],
             log=out / "train.log",
@@ -107,10 +139,13 @@ def main() -> None:
     frames = [5, 25]
     for sensors in (("tactile",), ("tactile", "audio")):
         for record in describe_frames(checkpoint, data, "fuse_sim/bag", frames, sensors):
-            truth = table.entry(record["task"]).commands[COMMAND_ORDER.index(",".join(sorted(
-                sensors, key=("visual", "tactile", "audio").index)))]
-            print(f"[{'+'.join(sensors)}] frame {record['frame']}: said {record['description']!r}; "
-                  f"the data set's command: {truth!r}")
+            truth = table.entry(record["task"]).commands[
+                COMMAND_ORDER.index(",".join(sorted(sensors, key=("visual", "tactile", "audio").index)))
+            ]
+            print(
+                f"[{'+'.join(sensors)}] frame {record['frame']}: said {record['description']!r}; "
+                f"the data set's command: {truth!r}"
+            )
 
 
 if __name__ == "__main__":

@@ -22,12 +22,15 @@ TACTILE_HW = (24, 24)
 
 TASKS = {
     "Grab the silver keys.": template_commands("silver keys", "silver, large", "metallic, sharp", "jangly"),
-    "Grab the yellow block.": template_commands("yellow block", "yellow, rectangle", "wooden, matte", "solid"),
+    "Grab the yellow block.": template_commands(
+        "yellow block", "yellow, rectangle", "wooden, matte", "solid"
+    ),
     "Push the red button.": button_commands("red", "whistling"),
 }
 
 # Small encoders and heads so a training step takes well under a second on a CPU.
 TINY_OVERRIDES = dict(CPU_FUSE_OVERRIDES, audio_sample_rate=SAMPLE_RATE)
+
 
 def input_features() -> dict[str, PolicyFeature]:
     visual, state = FeatureType.VISUAL, FeatureType.STATE
@@ -78,7 +81,9 @@ def raw_batch(batch_size: int = 4, seed: int = 0, tasks: list[str] | None = None
     return batch
 
 
-def write_tiny_dataset(root: Path, repo_id: str = "local/fuse_tiny", episodes: int = 3, frames: int = 6) -> Path:
+def write_tiny_dataset(
+    root: Path, repo_id: str = "local/fuse_tiny", episodes: int = 3, frames: int = 6
+) -> Path:
     """A LeRobotDataset v3 in the project's schema (DESIGN section 3) with its language table."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -86,13 +91,22 @@ def write_tiny_dataset(root: Path, repo_id: str = "local/fuse_tiny", episodes: i
         CAMERA: {"dtype": "image", "shape": (*IMAGE_HW, 3), "names": ["height", "width", "channels"]},
         STATE: {"dtype": "float32", "shape": (8,), "names": None},
         "action": {"dtype": "float32", "shape": (7,), "names": None},
-        WAVEFORM: {"dtype": "float32", "shape": (SAMPLE_RATE,), "names": None, "info": {"sample_rate": SAMPLE_RATE}},
+        WAVEFORM: {
+            "dtype": "float32",
+            "shape": (SAMPLE_RATE,),
+            "names": None,
+            "info": {"sample_rate": SAMPLE_RATE},
+        },
         VALID: {"dtype": "float32", "shape": (1,), "names": None},
         "observation.imu": {"dtype": "float32", "shape": (9,), "names": None},
     }
     for key in TACTILE:
         for suffix in ("", "_background"):
-            features[key + suffix] = {"dtype": "image", "shape": (*TACTILE_HW, 3), "names": ["height", "width", "channels"]}
+            features[key + suffix] = {
+                "dtype": "image",
+                "shape": (*TACTILE_HW, 3),
+                "names": ["height", "width", "channels"],
+            }
     dataset = LeRobotDataset.create(repo_id=repo_id, fps=5, features=features, root=root, use_videos=False)
     rng = np.random.default_rng(0)
     names = list(TASKS)

@@ -19,7 +19,9 @@ from lerobot_fuse.policy.processor_fuse import FuseTactileProcessorStep
 
 
 def tiny_tactile(**kwargs) -> TactileEncoder:
-    defaults = dict(out_dim=24, num_sensors=2, model_name="vit_tiny_patch16_224", image_size=32, width=32, depth=1)
+    defaults = dict(
+        out_dim=24, num_sensors=2, model_name="vit_tiny_patch16_224", image_size=32, width=32, depth=1
+    )
     return TactileEncoder(**{**defaults, **kwargs})
 
 
@@ -40,7 +42,9 @@ def test_tactile_encoder_is_shared_across_sensors():
     image = torch.randn(1, 1, 3, 32, 32)
     both = encoder(torch.cat([image, image], dim=1))
     # Same image on both sensors: the tokens differ only by each sensor's position embedding.
-    torch.testing.assert_close(both[:, 0] - encoder.pos_embedding[:, 0], both[:, 1] - encoder.pos_embedding[:, 1])
+    torch.testing.assert_close(
+        both[:, 0] - encoder.pos_embedding[:, 0], both[:, 1] - encoder.pos_embedding[:, 1]
+    )
 
 
 def test_audio_encoder_shapes_and_gradients():
@@ -107,10 +111,14 @@ def test_default_spectrogram_parameters_give_128_by_128_at_44k():
 
 @pytest.mark.parametrize("layout", ["tvl", "bare"])
 def test_tvl_checkpoint_layouts_load(tmp_path, layout):
-    source = timm.create_model("vit_tiny_patch16_224", num_classes=768, global_pool="avg", img_size=32, depth=1)
+    source = timm.create_model(
+        "vit_tiny_patch16_224", num_classes=768, global_pool="avg", img_size=32, depth=1
+    )
     state = source.state_dict()
     if layout == "tvl":
-        payload = {"model": {**{f"tactile_encoder.{k}": v for k, v in state.items()}, "logit_scale": torch.ones(())}}
+        payload = {
+            "model": {**{f"tactile_encoder.{k}": v for k, v in state.items()}, "logit_scale": torch.ones(())}
+        }
     else:
         payload = state
     path = tmp_path / "tvl.pth"

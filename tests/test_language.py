@@ -26,7 +26,9 @@ def test_templates_follow_the_grammar():
     assert commands[0] == "Grab the silver keys."
     assert commands[1] == ""
     assert commands[COMMAND_ORDER.index("tactile")] == "Grab the object that feels metallic, sharp."
-    assert commands[8] == "Grab the object that looks silver, large and feels metallic, sharp and sounds jangly."
+    assert (
+        commands[8] == "Grab the object that looks silver, large and feels metallic, sharp and sounds jangly."
+    )
     silent = template_commands("foam ball", "foam, pocked", "squishy", None)
     assert [bool(c) for c in silent] == [True, False, True, True, False, True, False, False, False]
     buttons = button_commands("red", "whistling")
@@ -59,7 +61,10 @@ def test_sampling_is_uniform_over_valid_commands_and_rephrases_half_the_time():
 
 def test_table_round_trip_and_schema_errors(tmp_path):
     table = LanguageTable()
-    table.add("Grab the silver keys.", InstructionEntry.from_commands(template_commands("silver keys", "silver", "sharp", "jangly")))
+    table.add(
+        "Grab the silver keys.",
+        InstructionEntry.from_commands(template_commands("silver keys", "silver", "sharp", "jangly")),
+    )
     path = table.save(tmp_path / "meta" / "fuse_language.json")
     assert LanguageTable.load(path).to_dict() == table.to_dict()
     bad = table.to_dict()
@@ -88,7 +93,11 @@ def test_language_step_samples_only_when_actions_are_present(backbone_dir):
     acting = step({TransitionKey.OBSERVATION: {}, TransitionKey.COMPLEMENTARY_DATA: {"task": tasks}})
     assert acting[TransitionKey.COMPLEMENTARY_DATA]["task"] == tasks
     training = step(
-        {TransitionKey.OBSERVATION: {}, TransitionKey.ACTION: torch.zeros(64, 7), TransitionKey.COMPLEMENTARY_DATA: {"task": tasks}}
+        {
+            TransitionKey.OBSERVATION: {},
+            TransitionKey.ACTION: torch.zeros(64, 7),
+            TransitionKey.COMPLEMENTARY_DATA: {"task": tasks},
+        }
     )
     sampled = training[TransitionKey.COMPLEMENTARY_DATA]["task"]
     assert len(set(sampled)) > 8  # several commands and rephrasings were drawn

@@ -41,7 +41,7 @@ def trained_run(backbone_dir, dataset_root, tmp_path_factory) -> Path:
             "--num_workers=0",
             "--wandb.enable=false",
             f"--output_dir={out}",
-            *cpu_policy_flags(audio_sample_rate=SAMPLE_RATE),
+            *cpu_policy_flags(),  # the sample rate comes from the data set's feature info
         ]
     )
     for part in ("loss_bc:", "loss_generative:", "loss_contrastive:"):
@@ -57,6 +57,9 @@ def test_checkpoint_loads_and_acts(trained_run):
 
     checkpoint = trained_run / "checkpoints" / "last" / "pretrained_model"
     policy = FusePolicy.from_pretrained(checkpoint)
+    assert (
+        policy.config.audio_sample_rate == SAMPLE_RATE
+    )  # adopted from the data set, not the 44.1 kHz default
     preprocessor, postprocessor = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
     saved = json.loads((checkpoint / "policy_preprocessor.json").read_text())
     language = next(s for s in saved["steps"] if s["registry_name"] == "fuse_language_processor")
@@ -119,18 +122,40 @@ def test_describe_command_matches_the_policy(trained_run, dataset_root):
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "USE_TF": "0"}
     cli = str(Path(sys.executable).with_name("lerobot-fuse"))
     result = subprocess.run(
-        [cli, "describe", f"--policy-path={checkpoint}", f"--dataset-root={dataset_root}", "--repo-id=local/fuse_tiny",
-         "--frames", "0", "7", "--sensors=tactile,audio"],
-        capture_output=True, text=True, env=env, timeout=300,
+        [
+            cli,
+            "describe",
+            f"--policy-path={checkpoint}",
+            f"--dataset-root={dataset_root}",
+            "--repo-id=local/fuse_tiny",
+            "--frames",
+            "0",
+            "7",
+            "--sensors=tactile,audio",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
     )
     assert result.returncode == 0, result.stderr[-3000:]
     lines = [line for line in result.stdout.split("\n") if line.startswith("frame ")]
     assert lines == [
-        f"frame {r['frame']} (episode {r['episode']}, task {r['task']!r}): {r['description']}" for r in records
+        f"frame {r['frame']} (episode {r['episode']}, task {r['task']!r}): {r['description']}"
+        for r in records
     ]
     bad = subprocess.run(
-        [cli, "describe", f"--policy-path={checkpoint}", f"--dataset-root={dataset_root}", "--repo-id=local/fuse_tiny",
-         "--sensors=smell"],
-        capture_output=True, text=True, env=env, timeout=300,
+        [
+            cli,
+            "describe",
+            f"--policy-path={checkpoint}",
+            f"--dataset-root={dataset_root}",
+            "--repo-id=local/fuse_tiny",
+            "--sensors=smell",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
     )
     assert bad.returncode != 0 and "sensors must be a non-empty subset" in bad.stderr

@@ -16,7 +16,10 @@ def _hand_clip(obs, lang, temperature):
     o = [normalise(v) for v in obs]
     la = [normalise(v) for v in lang]
     n = len(o)
-    logits = [[temperature * sum(a * b for a, b in zip(o[i], la[j], strict=True)) for j in range(n)] for i in range(n)]
+    logits = [
+        [temperature * sum(a * b for a, b in zip(o[i], la[j], strict=True)) for j in range(n)]
+        for i in range(n)
+    ]
 
     def cross_entropy(row, target):
         return math.log(sum(math.exp(x) for x in row)) - row[target]
@@ -45,7 +48,12 @@ def test_invalid_rows_are_neither_positives_nor_negatives():
 
 def test_combinations_follow_the_command_order():
     assert [sorted(c) for c in COMBINATIONS] == [
-        ["visual"], ["tactile"], ["audio"], ["tactile", "visual"], ["audio", "visual"], ["audio", "tactile"],
+        ["visual"],
+        ["tactile"],
+        ["audio"],
+        ["tactile", "visual"],
+        ["audio", "visual"],
+        ["audio", "tactile"],
         ["audio", "tactile", "visual"],
     ]
     assert combination_index(("tactile", "audio")) == 5
@@ -53,7 +61,9 @@ def test_combinations_follow_the_command_order():
 
 def test_decoder_memorises_and_greedy_decoding_reproduces():
     torch.manual_seed(0)
-    decoder = DescriptionDecoder(vocab_size=50, context_dim=8, width=32, num_layers=1, num_heads=2, max_length=8, eos_token_id=1)
+    decoder = DescriptionDecoder(
+        vocab_size=50, context_dim=8, width=32, num_layers=1, num_heads=2, max_length=8, eos_token_id=1
+    )
     context = torch.randn(3, 4, 8)
     modality = torch.tensor([0, 1, 2])
     targets = [[5, 6, 7, 8], [9, 10], [11, 12, 13, 14, 15, 16]]

@@ -68,7 +68,10 @@ def test_save_load_round_trip_gives_same_loss_and_actions(make_policy, table_pat
         loss_b, _ = loaded.forward(batch, noise=noise, time=time)
     assert torch.equal(loss_a, loss_b)
     observation = {k: v for k, v in batch.items() if k != "action"}
-    assert torch.equal(policy.predict_action_chunk(observation, noise=noise), loaded.predict_action_chunk(observation, noise=noise))
+    assert torch.equal(
+        policy.predict_action_chunk(observation, noise=noise),
+        loaded.predict_action_chunk(observation, noise=noise),
+    )
     assert loaded.config.sensor_features.keys() == policy.config.sensor_features.keys()
 
 
@@ -83,7 +86,13 @@ def test_backbone_weights_are_loaded_and_new_modules_are_reported(make_policy, b
     assert len(policy.backbone_load_report["loaded"]) == len(saved)
     message = next(r.message for r in caplog.records if "backbone tensors loaded" in r.message)
     new_modules = message.split("new modules (random init): ")[1]
-    assert set(new_modules.split(", ")) == {"tactile_encoder", "audio_encoder", "readouts", "contrastive", "decoder"}
+    assert set(new_modules.split(", ")) == {
+        "tactile_encoder",
+        "audio_encoder",
+        "readouts",
+        "contrastive",
+        "decoder",
+    }
     scratch, _, _ = make_policy(seed=1, load_backbone_weights=False)
     assert not torch.equal(scratch.model.backbone.flow.state_dict()["action_out_proj.weight"], saved[key])
 
@@ -109,7 +118,9 @@ def test_wrong_shape_names_key_expected_and_found(make_policy, table_path):
     policy, pre, _ = make_policy(language_table_path=table_path)
     batch = pre(raw_batch(2))
     batch["observation.audio.mel"] = batch["observation.audio.mel"][:, :10]
-    with pytest.raises(ValueError, match=r"'observation.audio.mel': expected shape \(B, 32, 32\), found \(2, 10, 32\)"):
+    with pytest.raises(
+        ValueError, match=r"'observation.audio.mel': expected shape \(B, 32, 32\), found \(2, 10, 32\)"
+    ):
         policy.forward(batch)
 
 
@@ -131,3 +142,20 @@ def test_features_are_routed_by_key(make_policy):
     assert set(config.input_features) == {CAMERA, "observation.state"}
     assert set(config.sensor_features) >= {*TACTILE, WAVEFORM, VALID}
     assert policy.model.backbone.camera_keys == [CAMERA]
+
+
+def test_tactile_frames_are_never_cameras(make_policy):
+    # With touch switched off, the tactile images are ignored, not shown to the VLM as cameras.
+    policy, _, _ = make_policy(tactile_keys=[])
+    assert policy.model.backbone.camera_keys == [CAMERA]
+    assert policy.model.tactile_encoder is None and policy.model.audio_encoder is not None
+
+
+def test_sample_rate_is_adopted_from_the_data_set(backbone_dir):
+    from fuse_fixtures import tiny_config
+
+    config = tiny_config(backbone_dir, audio_sample_rate=44_100)
+    config.set_dataset_feature_metadata({WAVEFORM: {"dtype": "float32", "info": {"sample_rate": 8000}}})
+    assert config.audio_sample_rate == 8000
+    config.set_dataset_feature_metadata({WAVEFORM: {"dtype": "float32"}})  # no info: unchanged
+    assert config.audio_sample_rate == 8000

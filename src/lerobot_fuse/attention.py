@@ -65,9 +65,9 @@ def concat_groups(groups: list[TokenGroup]) -> tuple[Tensor, Tensor, Tensor]:
     """Concatenates groups into (embeddings (B, L, D), visibility (B, L), roles (L,))."""
     embeddings = torch.cat([g.tokens for g in groups], dim=1)
     visible = torch.cat([g.mask for g in groups], dim=1)
-    roles = torch.cat(
-        [torch.full((g.tokens.shape[1],), int(g.role), dtype=torch.long) for g in groups]
-    ).to(embeddings.device)
+    roles = torch.cat([torch.full((g.tokens.shape[1],), int(g.role), dtype=torch.long) for g in groups]).to(
+        embeddings.device
+    )
     return embeddings, visible, roles
 
 
@@ -103,6 +103,7 @@ def with_action_suffix(prefix_att: Tensor, prefix_visible: Tensor, roles: Tensor
     )
     causal = torch.ones(suffix_len, suffix_len, dtype=torch.bool, device=device).tril()
     bottom = torch.cat(
-        [readable[:, None, :].expand(batch, suffix_len, prefix_len), causal[None].expand(batch, -1, -1)], dim=2
+        [readable[:, None, :].expand(batch, suffix_len, prefix_len), causal[None].expand(batch, -1, -1)],
+        dim=2,
     )
     return torch.cat([top, bottom], dim=1)

@@ -73,6 +73,7 @@ def clip_loss(observation: Tensor, language: Tensor, valid: Tensor, temperature:
         return (logits_o2l.sum() + logits_l2o.sum()) * 0.0
     return 0.5 * (F.cross_entropy(logits_o2l, targets) + F.cross_entropy(logits_l2o, targets))
 
+
 class ContrastiveHead(nn.Module):
     """Projections, shared pooling and temperature of the contrastive loss."""
 
@@ -107,7 +108,10 @@ class ContrastiveHead(nn.Module):
         # Every type is computed on every process (the gathers must match); types with no valid
         # command in the local batch do not dilute the average.
         losses = torch.stack(
-            [clip_loss(observation, commands[:, k], valid[:, k], self.temperature) for k in range(commands.shape[1])]
+            [
+                clip_loss(observation, commands[:, k], valid[:, k], self.temperature)
+                for k in range(commands.shape[1])
+            ]
         )
         present = valid.any(dim=0).float()
         return (losses * present).sum() / present.sum().clamp_min(1.0)

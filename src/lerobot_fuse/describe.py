@@ -39,7 +39,9 @@ def describe_frames(
     policy = FusePolicy.from_pretrained(policy_path)
     policy.to(device)
     preprocessor, _ = make_pre_post_processors(
-        policy.config, pretrained_path=str(policy_path), preprocessor_overrides={"device_processor": {"device": device}}
+        policy.config,
+        pretrained_path=str(policy_path),
+        preprocessor_overrides={"device_processor": {"device": device}},
     )
     dataset = LeRobotDataset(repo_id, root=dataset_root)
     records = []
@@ -49,7 +51,9 @@ def describe_frames(
         item = dataset[index]
         # Without an action the preprocessor keeps the instruction as is (no sampling), as when acting.
         observation = {k: v for k, v in item.items() if k.startswith("observation.") or k == "task"}
-        observation = {k: (v.unsqueeze(0) if isinstance(v, torch.Tensor) else v) for k, v in observation.items()}
+        observation = {
+            k: (v.unsqueeze(0) if isinstance(v, torch.Tensor) else v) for k, v in observation.items()
+        }
         observation["task"] = [item["task"]]
         batch = preprocessor(observation)
         batch.pop(ACTION, None)
@@ -62,15 +66,21 @@ def describe_frames(
 
 def _run(args: argparse.Namespace) -> int:
     sensors = tuple(s.strip() for s in args.sensors.split(",") if s.strip())
-    records = describe_frames(args.policy_path, args.dataset_root, args.repo_id, args.frames, sensors, args.device)
+    records = describe_frames(
+        args.policy_path, args.dataset_root, args.repo_id, args.frames, sensors, args.device
+    )
     for record in records:
-        print(f"frame {record['frame']} (episode {record['episode']}, task {record['task']!r}): {record['description']}")
+        print(
+            f"frame {record['frame']} (episode {record['episode']}, task {record['task']!r}): {record['description']}"
+        )
     logging.info("Described %d frames with sensors %s", len(records), ",".join(sensors))
     return 0
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("describe", help="describe what chosen sensors perceive, with a FuSe checkpoint")
+    parser = subparsers.add_parser(
+        "describe", help="describe what chosen sensors perceive, with a FuSe checkpoint"
+    )
     parser.add_argument("--policy-path", required=True, help="FuSe checkpoint dir or hub id")
     parser.add_argument("--dataset-root", required=True, type=Path)
     parser.add_argument("--repo-id", required=True)

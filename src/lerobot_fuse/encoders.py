@@ -35,6 +35,7 @@ def background_subtract(image: Tensor, background: Tensor | None, size: int) -> 
     Returns:
         (B, 3, size, size) difference image.
     """
+
     def resize(x: Tensor) -> Tensor:
         if x.shape[-2:] == (size, size):
             return x
@@ -85,7 +86,9 @@ def load_tvl_weights(model: nn.Module, checkpoint: str) -> tuple[list[str], list
 
         repo_id, _, filename = checkpoint.rpartition("/")
         if not repo_id:
-            raise FileNotFoundError(f"tactile_checkpoint: no file '{checkpoint}' and not a 'repo_id/filename'")
+            raise FileNotFoundError(
+                f"tactile_checkpoint: no file '{checkpoint}' and not a 'repo_id/filename'"
+            )
         path = Path(hf_hub_download(repo_id=repo_id, filename=filename))
     if path.suffix == ".safetensors":
         from safetensors.torch import load_file
@@ -99,7 +102,9 @@ def load_tvl_weights(model: nn.Module, checkpoint: str) -> tuple[list[str], list
     result = model.load_state_dict(state, strict=False)
     logging.info(
         "Tactile encoder: loaded %d tensors from %s; missing %s; unexpected %s",
-        len(state) - len(result.unexpected_keys), path, result.missing_keys or "none",
+        len(state) - len(result.unexpected_keys),
+        path,
+        result.missing_keys or "none",
         result.unexpected_keys or "none",
     )
     return list(result.missing_keys), list(result.unexpected_keys)

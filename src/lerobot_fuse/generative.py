@@ -75,7 +75,9 @@ class DescriptionDecoder(nn.Module):
         hidden = self.decoder(inputs, self.context_projection(context), tgt_mask=causal)
         return self.lm_head(self.norm(hidden))
 
-    def loss(self, context: Tensor, modality: Tensor, tokens: Tensor, token_mask: Tensor, valid: Tensor) -> Tensor:
+    def loss(
+        self, context: Tensor, modality: Tensor, tokens: Tensor, token_mask: Tensor, valid: Tensor
+    ) -> Tensor:
         """Teacher-forced next-token cross-entropy, averaged over the valid target tokens.
 
         Args:
@@ -89,7 +91,9 @@ class DescriptionDecoder(nn.Module):
         token_mask = token_mask[:, : self.max_length]
         lengths = token_mask.sum(dim=1)
         # Targets: the tokens, then eos right after the last real one, then ignored padding.
-        targets = torch.full((tokens.shape[0], tokens.shape[1] + 1), -100, dtype=torch.long, device=tokens.device)
+        targets = torch.full(
+            (tokens.shape[0], tokens.shape[1] + 1), -100, dtype=torch.long, device=tokens.device
+        )
         targets[:, :-1] = torch.where(token_mask, tokens, torch.full_like(tokens, -100))
         targets[torch.arange(tokens.shape[0], device=tokens.device), lengths] = self.eos_token_id
         targets[~valid] = -100

@@ -130,7 +130,9 @@ class InstructionEntry:
         for key in ("commands", "valid", "rephrasings"):
             found = len(getattr(self, key))
             if found != NUM_COMMANDS:
-                raise ValueError(f"language table entry: '{key}' must have {NUM_COMMANDS} entries, found {found}")
+                raise ValueError(
+                    f"language table entry: '{key}' must have {NUM_COMMANDS} entries, found {found}"
+                )
         self.valid = [bool(v) and bool(c) for v, c in zip(self.valid, self.commands, strict=True)]
 
     @classmethod

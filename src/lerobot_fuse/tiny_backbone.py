@@ -50,6 +50,8 @@ def cpu_policy_flags(**extra) -> list[str]:
             value = "[" + ",".join(map(str, value)) + "]"
         flags.append(f"--policy.{key}={value}")
     return flags
+
+
 IMAGE_SPECIAL_TOKENS = {
     "fake_image_token": "<fake_token_around_image>",
     "image_token": "<image>",
@@ -62,12 +64,21 @@ PAD_TOKEN = "<|pad|>"
 SIZES: dict[str, dict] = {
     "tiny": {
         "text": dict(
-            hidden_size=64, intermediate_size=128, num_hidden_layers=4, num_attention_heads=4,
-            num_key_value_heads=2, head_dim=16, max_position_embeddings=512,
+            hidden_size=64,
+            intermediate_size=128,
+            num_hidden_layers=4,
+            num_attention_heads=4,
+            num_key_value_heads=2,
+            head_dim=16,
+            max_position_embeddings=512,
         ),
         "vision": dict(
-            hidden_size=32, intermediate_size=64, num_hidden_layers=2, num_attention_heads=2,
-            image_size=64, patch_size=16,
+            hidden_size=32,
+            intermediate_size=64,
+            num_hidden_layers=2,
+            num_attention_heads=2,
+            image_size=64,
+            patch_size=16,
         ),
         "scale_factor": 2,
         "vocab_size": 1024,
@@ -75,16 +86,28 @@ SIZES: dict[str, dict] = {
     },
     "base": {
         "text": dict(
-            hidden_size=960, intermediate_size=2560, num_hidden_layers=32, num_attention_heads=15,
-            num_key_value_heads=5, head_dim=64, max_position_embeddings=8192, rope_theta=100000.0,
+            hidden_size=960,
+            intermediate_size=2560,
+            num_hidden_layers=32,
+            num_attention_heads=15,
+            num_key_value_heads=5,
+            head_dim=64,
+            max_position_embeddings=8192,
+            rope_theta=100000.0,
         ),
         "vision": dict(
-            hidden_size=768, intermediate_size=3072, num_hidden_layers=12, num_attention_heads=12,
-            image_size=512, patch_size=16,
+            hidden_size=768,
+            intermediate_size=3072,
+            num_hidden_layers=12,
+            num_attention_heads=12,
+            image_size=512,
+            patch_size=16,
         ),
         "scale_factor": 4,
         "vocab_size": 49280,
-        "smolvla": dict(num_vlm_layers=16, resize_imgs_with_padding=(512, 512), chunk_size=50, n_action_steps=50),
+        "smolvla": dict(
+            num_vlm_layers=16, resize_imgs_with_padding=(512, 512), chunk_size=50, n_action_steps=50
+        ),
     },
 }
 
@@ -107,8 +130,15 @@ def _tokenizer_corpus() -> list[str]:
     for name, visual, tactile, audio in objects:
         for command in template_commands(name, visual, tactile, audio):
             sentences += [command, *rephrase(command, 5)]
-    for color, sound in [("red", "whistling"), ("orange", "rap"), ("yellow", "barking"), ("pink", "piano"),
-                         ("green", "metal"), ("purple", "squeaking"), ("blue", None)]:
+    for color, sound in [
+        ("red", "whistling"),
+        ("orange", "rap"),
+        ("yellow", "barking"),
+        ("pink", "piano"),
+        ("green", "metal"),
+        ("purple", "squeaking"),
+        ("blue", None),
+    ]:
         sentences += [c for c in button_commands(color, sound) if c]
     sentences.append("Grab the object that has the same color as the button that plays whistling.")
     sentences += [name.replace(",", " ") for name in COMMAND_ORDER if name]
@@ -156,8 +186,9 @@ def build_vlm_dir(out_dir: Path, size: str = "tiny") -> Path:
     vocab_size = max(spec["vocab_size"], len(tokenizer))
     image_size = spec["vision"]["image_size"]
     config = SmolVLMConfig(
-        text_config=dict(model_type="llama", vocab_size=vocab_size, pad_token_id=tokenizer.pad_token_id,
-                         **spec["text"]),
+        text_config=dict(
+            model_type="llama", vocab_size=vocab_size, pad_token_id=tokenizer.pad_token_id, **spec["text"]
+        ),
         vision_config=spec["vision"],
         scale_factor=spec["scale_factor"],
         image_token_id=tokenizer.convert_tokens_to_ids(IMAGE_SPECIAL_TOKENS["image_token"]),
@@ -170,7 +201,9 @@ def build_vlm_dir(out_dir: Path, size: str = "tiny") -> Path:
     image_seq_len = (image_size // spec["vision"]["patch_size"]) ** 2 // spec["scale_factor"] ** 2
     size_dict = {"longest_edge": image_size}
     processor = SmolVLMProcessor(
-        image_processor=SmolVLMImageProcessor(size=size_dict, max_image_size=size_dict, do_image_splitting=False),
+        image_processor=SmolVLMImageProcessor(
+            size=size_dict, max_image_size=size_dict, do_image_splitting=False
+        ),
         tokenizer=tokenizer,
         video_processor=SmolVLMVideoProcessor(size=size_dict, max_image_size=size_dict),
         image_seq_len=image_seq_len,

@@ -45,7 +45,11 @@ class Backbone(nn.Module, ABC):
 
     @abstractmethod
     def action_loss(
-        self, groups: list[TokenGroup], actions: Tensor, noise: Tensor | None = None, time: Tensor | None = None
+        self,
+        groups: list[TokenGroup],
+        actions: Tensor,
+        noise: Tensor | None = None,
+        time: Tensor | None = None,
     ) -> Tensor:
         """Per-element action loss (B, chunk, action_dim) of normalised actions (B, chunk, action_dim)."""
 

@@ -8,7 +8,6 @@ attention mask comes from `lerobot_fuse.attention` instead of SmolVLA's fixed la
 from __future__ import annotations
 
 import dataclasses
-import logging
 import math
 from pathlib import Path
 
@@ -96,7 +95,8 @@ class SmolVLABackbone(Backbone):
         if not weights.is_file():
             raise FileNotFoundError(f"backbone_path: no model.safetensors in {self.checkpoint_dir}")
         state = {
-            k.removeprefix(CHECKPOINT_PREFIX): v for k, v in load_file(str(weights)).items()
+            k.removeprefix(CHECKPOINT_PREFIX): v
+            for k, v in load_file(str(weights)).items()
             if k.startswith(CHECKPOINT_PREFIX)
         }
         own = self.flow.state_dict()
@@ -123,7 +123,11 @@ class SmolVLABackbone(Backbone):
             tokens = self.vlm.embed_image(image * 2.0 - 1.0)
             tokens = tokens * math.sqrt(tokens.shape[-1])
             present = batch.get(f"{key}_padding_mask")
-            present = torch.ones(image.shape[0], dtype=torch.bool, device=image.device) if present is None else present.bool()
+            present = (
+                torch.ones(image.shape[0], dtype=torch.bool, device=image.device)
+                if present is None
+                else present.bool()
+            )
             if self.smolvla_config.add_image_special_tokens:
                 start = self._special_tokens(self.flow.global_image_start_token, image.shape[0])
                 end = self._special_tokens(self.flow.image_end_token, image.shape[0])
@@ -166,11 +170,19 @@ class SmolVLABackbone(Backbone):
         return pad_vector(actions, self.smolvla_config.max_action_dim)
 
     def action_loss(
-        self, groups: list[TokenGroup], actions: Tensor, noise: Tensor | None = None, time: Tensor | None = None
+        self,
+        groups: list[TokenGroup],
+        actions: Tensor,
+        noise: Tensor | None = None,
+        time: Tensor | None = None,
     ) -> Tensor:
         action_dim = actions.shape[-1]
         actions = self.pad_actions(actions)
-        noise = self.flow.sample_noise(actions.shape, actions.device) if noise is None else self.pad_actions(noise)
+        noise = (
+            self.flow.sample_noise(actions.shape, actions.device)
+            if noise is None
+            else self.pad_actions(noise)
+        )
         time = self.flow.sample_time(actions.shape[0], actions.device) if time is None else time
         t = time[:, None, None]
         noisy = t * noise + (1 - t) * actions

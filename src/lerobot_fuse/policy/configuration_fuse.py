@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTrainedConfig
 from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
-from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
 SENSOR_NAMES = ("tactile", "audio")
 
@@ -19,8 +19,9 @@ class FuseConfig(PreTrainedConfig):
 
     Features are routed by key, not by LeRobot's feature type (which calls every image VISUAL and every
     float vector STATE): the tactile and audio keys below go to their encoders and are never normalised
-    as state nor shown to the VLM as cameras; the remaining VISUAL features are the backbone's cameras;
-    ``observation.state`` is its proprioception; any other data set feature is ignored with one log line.
+    as state nor shown to the VLM as cameras; images under ``observation.images.`` are the backbone's
+    cameras; ``observation.state`` is its proprioception; any other data set feature (an IMU, or tactile
+    frames when ``tactile_keys`` is empty) is ignored with one log line.
 
     Backbone:
         backbone_type: Which backbone adapter wraps the pretrained policy (``smolvla``).
@@ -184,9 +185,11 @@ class FuseConfig(PreTrainedConfig):
         root = round(self.audio_tokens**0.5)
         if root * root != self.audio_tokens:
             raise ValueError(f"audio_tokens must be a square number, found {self.audio_tokens}")
-        if self.tactile_background_keys is not None and self.tactile_background_keys and len(
-            self.tactile_background_keys
-        ) != len(self.tactile_keys):
+        if (
+            self.tactile_background_keys is not None
+            and self.tactile_background_keys
+            and len(self.tactile_background_keys) != len(self.tactile_keys)
+        ):
             raise ValueError(
                 f"tactile_background_keys: expected one per tactile key ({len(self.tactile_keys)}), "
                 f"found {len(self.tactile_background_keys)}"
@@ -237,7 +240,9 @@ class FuseConfig(PreTrainedConfig):
         for key, feature in self.input_features.items():
             if key in self.sensor_keys:
                 self.sensor_features[key] = feature
-            elif feature.type is FeatureType.VISUAL or key == OBS_STATE:
+            elif (
+                feature.type is FeatureType.VISUAL and key.startswith(f"{OBS_IMAGES}.")
+            ) or key == OBS_STATE:
                 kept[key] = feature
             else:
                 ignored.append(key)
@@ -246,13 +251,15 @@ class FuseConfig(PreTrainedConfig):
         self.input_features = kept
         if not self.camera_keys:
             raise ValueError(
-                f"FuSe needs at least one camera (a VISUAL feature that is not a tactile key); input features "
+                f"FuSe needs at least one camera (an image feature under '{OBS_IMAGES}.'); input features "
                 f"after routing: {sorted(kept)}"
             )
         if OBS_STATE not in kept:
             raise ValueError(f"FuSe needs '{OBS_STATE}' among the input features, found {sorted(kept)}")
         if ACTION not in self.output_features:
-            raise ValueError(f"FuSe needs '{ACTION}' among the output features, found {sorted(self.output_features)}")
+            raise ValueError(
+                f"FuSe needs '{ACTION}' among the output features, found {sorted(self.output_features)}"
+            )
         if not (self.has_tactile or self.has_audio):
             raise ValueError(
                 f"FuSe found none of its sensors among the features: expected some of "
@@ -264,6 +271,22 @@ class FuseConfig(PreTrainedConfig):
                     f"tactile key '{key}' is not among the data set features (add 'tactile' to "
                     f"optional_sensors if some data has no touch)"
                 )
+
+    def set_dataset_feature_metadata(self, features: dict[str, dict]) -> None:
+        """Adopts the waveform's sample rate from the data set's feature info (LeRobot calls this hook).
+
+        The recorded rate is the truth: a different configured rate would give a wrong spectrogram.
+        """
+        info = (features.get(self.audio_waveform_key) or {}).get("info") or {}
+        rate = info.get("sample_rate")
+        if rate is not None and int(rate) != self.audio_sample_rate:
+            logging.warning(
+                "audio_sample_rate: the data set records '%s' at %s Hz; using it instead of the configured %s Hz",
+                self.audio_waveform_key,
+                rate,
+                self.audio_sample_rate,
+            )
+            self.audio_sample_rate = int(rate)
 
     def get_optimizer_preset(self) -> AdamWConfig:
         return AdamWConfig(

@@ -41,7 +41,9 @@ def _require(batch: dict[str, Tensor], key: str, what: str) -> Tensor:
 
 def _check_sensor(key: str, x: Tensor, expected: tuple[int, ...]) -> None:
     if tuple(x.shape[1:]) != expected:
-        raise ValueError(f"'{key}': expected shape (B, {', '.join(map(str, expected))}), found {tuple(x.shape)}")
+        raise ValueError(
+            f"'{key}': expected shape (B, {', '.join(map(str, expected))}), found {tuple(x.shape)}"
+        )
     if not x.is_floating_point():
         raise ValueError(f"'{key}': expected a float tensor, found {x.dtype}")
     if not torch.isfinite(x).all():
@@ -84,7 +86,9 @@ class FuseModel(nn.Module):
         )
         self.readouts = LanguageReadouts(config.num_readout_tokens, width)
         pooling = AttentionPooling(width, config.pooling_heads)
-        self.contrastive = ContrastiveHead(width, config.contrastive_dim, pooling, config.contrastive_temperature_init)
+        self.contrastive = ContrastiveHead(
+            width, config.contrastive_dim, pooling, config.contrastive_temperature_init
+        )
         tokenizer = self.backbone.tokenizer
         self.decoder = DescriptionDecoder(
             vocab_size=len(tokenizer),
@@ -93,7 +97,9 @@ class FuseModel(nn.Module):
             num_layers=config.generative_layers,
             num_heads=config.generative_heads,
             max_length=config.max_description_length,
-            eos_token_id=tokenizer.eos_token_id if tokenizer.eos_token_id is not None else tokenizer.pad_token_id,
+            eos_token_id=tokenizer.eos_token_id
+            if tokenizer.eos_token_id is not None
+            else tokenizer.pad_token_id,
         )
         self._rng = random.Random(0)
 
@@ -117,7 +123,9 @@ class FuseModel(nn.Module):
                     frames.append(torch.zeros(batch_size, 3, size, size, device=device))
                     present.append(torch.zeros(batch_size, dtype=torch.bool, device=device))
                 else:
-                    _require(batch, key, f"a required tactile image (B, 3, {size}, {size}) after preprocessing")
+                    _require(
+                        batch, key, f"a required tactile image (B, 3, {size}, {size}) after preprocessing"
+                    )
             tokens = self.tactile_encoder(torch.stack(frames, dim=1))
             mask = torch.stack(present, dim=1).repeat_interleave(config.tactile_tokens_per_sensor, dim=1)
             groups["tactile"] = TokenGroup("tactile", Role.CONTEXT, tokens, mask)
@@ -136,15 +144,20 @@ class FuseModel(nn.Module):
                 present = torch.zeros(batch_size, dtype=torch.bool, device=device)
             else:
                 _require(
-                    batch, key,
+                    batch,
+                    key,
                     f"the required audio spectrogram (B, {expected[0]}, {expected[1]}), made by the preprocessor "
                     f"from '{config.audio_waveform_key}'",
                 )
             tokens = self.audio_encoder(mel)
-            groups["audio"] = TokenGroup("audio", Role.CONTEXT, tokens, present[:, None].expand(-1, tokens.shape[1]))
+            groups["audio"] = TokenGroup(
+                "audio", Role.CONTEXT, tokens, present[:, None].expand(-1, tokens.shape[1])
+            )
         return groups
 
-    def observation_groups(self, batch: dict[str, Tensor]) -> tuple[list[TokenGroup], dict[str, TokenGroup], TokenGroup]:
+    def observation_groups(
+        self, batch: dict[str, Tensor]
+    ) -> tuple[list[TokenGroup], dict[str, TokenGroup], TokenGroup]:
         cameras = self.backbone.camera_groups(batch)
         return cameras, self.sensor_groups(batch), self.backbone.state_group(batch)
 
@@ -157,7 +170,11 @@ class FuseModel(nn.Module):
 
     # --- auxiliary passes ---------------------------------------------------------------------
     def readout_outputs(
-        self, cameras: list[TokenGroup], sensors: dict[str, TokenGroup], state: TokenGroup, passes: list[frozenset[str]]
+        self,
+        cameras: list[TokenGroup],
+        sensors: dict[str, TokenGroup],
+        state: TokenGroup,
+        passes: list[frozenset[str]],
     ) -> Tensor:
         """Readout outputs (P, B, R, D) of one trunk call holding P no-language passes.
 
@@ -168,18 +185,21 @@ class FuseModel(nn.Module):
         merged = []
         named = [("visual", g) for g in cameras] + list(sensors.items()) + [(None, state), (None, readouts)]
         for sensor, group in named:
-            masks = [
-                group.mask & (sensor is None or sensor in shown)
-                for shown in passes
-            ]
+            masks = [group.mask & (sensor is None or sensor in shown) for shown in passes]
             merged.append(
-                TokenGroup(group.name, group.role, group.tokens.repeat(len(passes), 1, 1), torch.cat(masks, dim=0))
+                TokenGroup(
+                    group.name, group.role, group.tokens.repeat(len(passes), 1, 1), torch.cat(masks, dim=0)
+                )
             )
         outputs = self.backbone.encode(merged)[:, -readouts.tokens.shape[1] :]
         return outputs.reshape(len(passes), batch_size, *outputs.shape[1:])
 
     def auxiliary_losses(
-        self, batch: dict[str, Tensor], cameras: list[TokenGroup], sensors: dict[str, TokenGroup], state: TokenGroup
+        self,
+        batch: dict[str, Tensor],
+        cameras: list[TokenGroup],
+        sensors: dict[str, TokenGroup],
+        state: TokenGroup,
     ) -> tuple[Tensor, Tensor]:
         config = self.config
         tokens = _require(batch, COMMAND_TOKENS, "the modal commands, tokenised by the FuSe language step")
@@ -197,7 +217,9 @@ class FuseModel(nn.Module):
             observation = self.contrastive.embed_observation(outputs[0])
             command_tokens = tokens[:, CONTRASTIVE_COMMANDS]
             features = self.backbone.text_features(command_tokens.flatten(0, 1))
-            language = self.contrastive.embed_language(features, token_mask[:, CONTRASTIVE_COMMANDS].flatten(0, 1))
+            language = self.contrastive.embed_language(
+                features, token_mask[:, CONTRASTIVE_COMMANDS].flatten(0, 1)
+            )
             language = language.reshape(*command_tokens.shape[:2], -1)
             contrastive = self.contrastive.loss(observation, language, valid[:, CONTRASTIVE_COMMANDS])
         if config.beta > 0:
@@ -216,7 +238,9 @@ class FuseModel(nn.Module):
             )
         return contrastive, generative
 
-    def forward(self, batch: dict[str, Tensor], noise: Tensor | None = None, time: Tensor | None = None) -> dict:
+    def forward(
+        self, batch: dict[str, Tensor], noise: Tensor | None = None, time: Tensor | None = None
+    ) -> dict:
         """Training losses: the per-element action loss and the two auxiliary losses."""
         cameras, sensors, state = self.observation_groups(batch)
         language = self.backbone.language_group(
@@ -233,7 +257,9 @@ class FuseModel(nn.Module):
         return {"action_losses": action_losses, "contrastive": contrastive, "generative": generative}
 
     @torch.no_grad()
-    def describe(self, batch: dict[str, Tensor], sensors: tuple[str, ...], max_length: int | None = None) -> list[str]:
+    def describe(
+        self, batch: dict[str, Tensor], sensors: tuple[str, ...], max_length: int | None = None
+    ) -> list[str]:
         cameras, sensor_groups, state = self.observation_groups(batch)
         combo = COMBINATIONS[combination_index(sensors)]
         outputs = self.readout_outputs(cameras, sensor_groups, state, [combo])[0]
@@ -271,8 +297,12 @@ class FusePolicy(PreTrainedPolicy):
         logging.info(
             "FuSe: %d backbone tensors loaded from %s; missing in checkpoint: %s; unexpected: %s; shape "
             "mismatch (left random): %s; new modules (random init): %s",
-            len(report["loaded"]), self.config.backbone_path, report["missing"] or "none",
-            report["unexpected"] or "none", report["mismatched"] or "none", ", ".join(new),
+            len(report["loaded"]),
+            self.config.backbone_path,
+            report["missing"] or "none",
+            report["unexpected"] or "none",
+            report["mismatched"] or "none",
+            ", ".join(new),
         )
         self.backbone_load_report = report
 
@@ -282,8 +312,19 @@ class FusePolicy(PreTrainedPolicy):
         if config is None:
             config = FuseConfig.from_pretrained(
                 pretrained_name_or_path,
-                **{k: kwargs[k] for k in ("force_download", "resume_download", "proxies", "token",
-                                          "cache_dir", "local_files_only", "revision") if k in kwargs},
+                **{
+                    k: kwargs[k]
+                    for k in (
+                        "force_download",
+                        "resume_download",
+                        "proxies",
+                        "token",
+                        "cache_dir",
+                        "local_files_only",
+                        "revision",
+                    )
+                    if k in kwargs
+                },
             )
         config._loading_checkpoint = True
         try:
@@ -332,7 +373,10 @@ class FusePolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def describe(
-        self, observation: dict[str, Tensor], sensors: tuple[str, ...] = ("tactile",), max_length: int | None = None
+        self,
+        observation: dict[str, Tensor],
+        sensors: tuple[str, ...] = ("tactile",),
+        max_length: int | None = None,
     ) -> list[str]:
         """Describes in words what the chosen sensors perceive (greedy decoding), one string per sample.
 

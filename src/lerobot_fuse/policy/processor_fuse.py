@@ -25,7 +25,6 @@ from lerobot.processor import (
     make_default_policy_processor_steps,
     make_policy_processor_pipelines,
 )
-
 from torch import Tensor
 
 from lerobot_fuse.encoders import LogMelSpectrogram, background_subtract
@@ -173,7 +172,9 @@ class FuseTactileProcessorStep(ProcessorStep):
                 continue
             image = _last_frame(observation[key], 4)
             if image.ndim != 4 or image.shape[1] != 3:
-                raise ValueError(f"'{key}': expected a (B, 3, H, W) tactile image, found {tuple(image.shape)}")
+                raise ValueError(
+                    f"'{key}': expected a (B, 3, H, W) tactile image, found {tuple(image.shape)}"
+                )
             background = None
             if background_key is not None:
                 if background_key not in observation:
@@ -187,7 +188,9 @@ class FuseTactileProcessorStep(ProcessorStep):
                         f"'{background_key}': expected shape {tuple(image.shape)} like '{key}', "
                         f"found {tuple(background.shape)}"
                     )
-            difference = background_subtract(image.float(), None if background is None else background.float(), self.size)
+            difference = background_subtract(
+                image.float(), None if background is None else background.float(), self.size
+            )
             mean = torch.tensor(self.mean, device=image.device).view(1, 3, 1, 1)
             std = torch.tensor(self.std, device=image.device).view(1, 3, 1, 1)
             observation[key] = (difference - mean) / std
@@ -239,14 +242,18 @@ class FuseAudioProcessorStep(ProcessorStep):
         if self.waveform_key in observation:
             waveform = _last_frame(observation[self.waveform_key], 2)
             if waveform.ndim != 2:
-                raise ValueError(f"'{self.waveform_key}': expected (B, samples), found {tuple(waveform.shape)}")
+                raise ValueError(
+                    f"'{self.waveform_key}': expected (B, samples), found {tuple(waveform.shape)}"
+                )
             _check_finite(self.waveform_key, waveform)
             observation[self.mel_key] = self._spectrogram(waveform)
         elif self.mel_key in observation:
             mel = _last_frame(observation[self.mel_key], 3)
             expected = (self.n_mels, self.frames)
             if mel.ndim != 3 or tuple(mel.shape[1:]) != expected:
-                raise ValueError(f"'{self.mel_key}': expected (B, {expected[0]}, {expected[1]}), found {tuple(mel.shape)}")
+                raise ValueError(
+                    f"'{self.mel_key}': expected (B, {expected[0]}, {expected[1]}), found {tuple(mel.shape)}"
+                )
             observation[self.mel_key] = mel.float()
         return {**transition, TransitionKey.OBSERVATION: observation}
 
@@ -312,7 +319,10 @@ def make_fuse_pre_post_processors(
         ),
         NewLineTaskProcessorStep(),
         TokenizerProcessorStep(
-            tokenizer_name=tokenizer, padding="longest", padding_side="right", max_length=config.tokenizer_max_length
+            tokenizer_name=tokenizer,
+            padding="longest",
+            padding_side="right",
+            max_length=config.tokenizer_max_length,
         ),
         steps.to_device,
         steps.normalize,
