@@ -24,7 +24,7 @@ demo: venv
 	$(PY) examples/demo.py --out demo_out
 
 test: venv
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q --durations=20 tests
 
 lint: venv
 	$(VENV)/bin/ruff check src tests benchmarks examples
