@@ -24,6 +24,7 @@ from lerobot_fuse.language import (
     rephrase,
     template_commands,
 )
+from lerobot_fuse.tiny_backbone import cpu_policy_flags
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
@@ -433,22 +434,8 @@ def test_instruction_entries_are_valid_language_entries(converted):
         assert entry["commands"][0] == task
 
 
-TINY_POLICY_ARGS = [
-    "--policy.tactile_encoder=vit_tiny_patch16_224",
-    "--policy.tactile_size=32",
-    "--policy.tactile_encoder_width=32",
-    "--policy.tactile_encoder_depth=1",
-    "--policy.audio_encoder_layers=[1,1,1,1]",
-    "--policy.audio_encoder_channels=[16,16,32,32]",
-    "--policy.audio_encoder_groups=4",
-    "--policy.audio_tokens=4",
-    "--policy.num_readout_tokens=4",
-    "--policy.pooling_heads=4",
-    "--policy.contrastive_dim=16",
-    "--policy.generative_width=32",
-    "--policy.generative_heads=2",
-    "--policy.generative_layers=1",
-]
+# The converted data carry the source's 128 x 128 spectrogram, so the mel size stays the paper's.
+TINY_POLICY_ARGS = cpu_policy_flags(audio_n_fft=2048, audio_n_mels=128, audio_frames=128)
 
 
 def test_one_lerobot_train_step_on_the_converted_data(converted, tmp_path):

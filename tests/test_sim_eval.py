@@ -11,24 +11,10 @@ from pathlib import Path
 import av
 
 from lerobot_fuse.sim.recorder import record_dataset
+from lerobot_fuse.tiny_backbone import cpu_policy_flags
 
 BIN = Path(sys.executable).parent
-TINY_POLICY_ARGS = [
-    "--policy.tactile_encoder=vit_tiny_patch16_224",
-    "--policy.tactile_size=32",
-    "--policy.tactile_encoder_width=32",
-    "--policy.tactile_encoder_depth=1",
-    "--policy.audio_encoder_layers=[1,1,1,1]",
-    "--policy.audio_encoder_channels=[16,16,32,32]",
-    "--policy.audio_encoder_groups=4",
-    "--policy.audio_tokens=4",
-    "--policy.num_readout_tokens=4",
-    "--policy.pooling_heads=4",
-    "--policy.contrastive_dim=16",
-    "--policy.generative_width=32",
-    "--policy.generative_heads=2",
-    "--policy.generative_layers=1",
-]
+TINY_POLICY_ARGS = cpu_policy_flags()
 
 
 def _run(command: list[str]) -> str:
