@@ -104,6 +104,10 @@ def test_language_step_samples_only_when_actions_are_present(backbone_dir):
     observation = training[TransitionKey.OBSERVATION]
     assert observation[COMMAND_TOKENS].shape == (64, 9, 16)
     assert observation[COMMAND_VALID][0].tolist() == [True, False] + [True] * 7
+    direct = step.tokenizer(
+        commands, padding="max_length", truncation=True, max_length=16, add_special_tokens=False
+    )
+    assert observation[COMMAND_TOKENS][5].tolist() == direct["input_ids"]  # the per-task cache is exact
     # The saved config carries the table, so a reloaded step samples from the same commands.
     reloaded = FuseLanguageProcessorStep(**step.get_config())
     assert reloaded._table.to_dict() == table.to_dict()

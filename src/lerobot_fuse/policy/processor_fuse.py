@@ -81,6 +81,7 @@ class FuseLanguageProcessorStep(ProcessorStep):
     _table: LanguageTable = field(init=False, repr=False)
     _tokenizer: Any = field(default=None, init=False, repr=False)
     _rng: random.Random = field(init=False, repr=False)
+    _encoded: dict = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self._table = LanguageTable.from_dict(self.language_table) if self.language_table else LanguageTable()
@@ -94,32 +95,37 @@ class FuseLanguageProcessorStep(ProcessorStep):
             self._tokenizer = AutoTokenizer.from_pretrained(self.tokenizer_name)
         return self._tokenizer
 
+    def _encode_commands(self, task: str, entry) -> tuple[Tensor, Tensor]:
+        """Token ids and mask (9, max_length) of a task's commands; cached, as a data set has few tasks."""
+        if task not in self._encoded:
+            encoded = self.tokenizer(
+                entry.commands,
+                padding="max_length",
+                truncation=True,
+                max_length=self.max_length,
+                add_special_tokens=False,
+                return_tensors="pt",
+            )
+            self._encoded[task] = (encoded["input_ids"], encoded["attention_mask"].bool())
+        return self._encoded[task]
+
     def __call__(self, transition: dict) -> dict:
         complementary = dict(transition.get(TransitionKey.COMPLEMENTARY_DATA) or {})
         task = complementary.get("task")
         if task is None or transition.get(TransitionKey.ACTION) is None:
             return transition
-        tasks = [task] if isinstance(task, str) else list(task)
-        entries = [self._table.entry(t.rstrip("\n")) for t in tasks]
-        indices = [0] * len(tasks)
+        simple_tasks = [t.rstrip("\n") for t in ([task] if isinstance(task, str) else task)]
+        entries = [self._table.entry(t) for t in simple_tasks]
+        indices, instructions = [0] * len(entries), list(simple_tasks)
         if self.sample_instructions:
             drawn = [sample_instruction(e, self._rng, self.rephrase_prob) for e in entries]
             indices = [i for i, _ in drawn]
-            tasks = [text for _, text in drawn]
-        complementary["task"] = tasks[0] if isinstance(task, str) else tasks
-        commands = [c for e in entries for c in e.commands]
-        encoded = self.tokenizer(
-            commands,
-            padding="max_length",
-            truncation=True,
-            max_length=self.max_length,
-            add_special_tokens=False,
-            return_tensors="pt",
-        )
-        batch, count = len(entries), len(entries[0].commands)
+            instructions = [text for _, text in drawn]
+        complementary["task"] = instructions[0] if isinstance(task, str) else instructions
         observation = dict(transition.get(TransitionKey.OBSERVATION) or {})
-        observation[COMMAND_TOKENS] = encoded["input_ids"].reshape(batch, count, -1)
-        observation[COMMAND_MASK] = encoded["attention_mask"].bool().reshape(batch, count, -1)
+        encoded = [self._encode_commands(t, e) for t, e in zip(simple_tasks, entries, strict=True)]
+        observation[COMMAND_TOKENS] = torch.stack([ids for ids, _ in encoded])
+        observation[COMMAND_MASK] = torch.stack([mask for _, mask in encoded])
         observation[COMMAND_VALID] = torch.tensor([e.valid for e in entries], dtype=torch.bool)
         observation[COMMAND_INDEX_KEY] = torch.tensor(indices, dtype=torch.long)
         if isinstance(task, str):  # unbatched: keep the batch dimension out, as other steps do
