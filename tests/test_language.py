@@ -18,7 +18,12 @@ from lerobot_fuse.language import (
     sample_instruction,
     template_commands,
 )
-from lerobot_fuse.policy.processor_fuse import COMMAND_TOKENS, COMMAND_VALID, FuseLanguageProcessorStep
+from lerobot_fuse.policy.processor_fuse import (
+    COMMAND_INDEX_KEY,
+    COMMAND_TOKENS,
+    COMMAND_VALID,
+    FuseLanguageProcessorStep,
+)
 
 
 def test_templates_follow_the_grammar():
@@ -102,6 +107,10 @@ def test_language_step_samples_only_when_actions_are_present(backbone_dir):
     sampled = training[TransitionKey.COMPLEMENTARY_DATA]["task"]
     assert len(set(sampled)) > 8  # several commands and rephrasings were drawn
     observation = training[TransitionKey.OBSERVATION]
+    # The recorded index names the command each instruction was drawn from (itself or a rephrasing).
+    entry = table.entry("Grab the silver keys.")
+    for index, text in zip(observation[COMMAND_INDEX_KEY].tolist(), sampled, strict=True):
+        assert text in (entry.commands[index], *entry.rephrasings[index])
     assert observation[COMMAND_TOKENS].shape == (64, 9, 16)
     assert observation[COMMAND_VALID][0].tolist() == [True, False] + [True] * 7
     direct = step.tokenizer(

@@ -56,10 +56,6 @@ class TokenGroup:
     tokens: Tensor
     mask: Tensor
 
-    def masked(self, visible: Tensor) -> TokenGroup:
-        """The same tokens, visible only for samples where `visible` (B,) is true."""
-        return TokenGroup(self.name, self.role, self.tokens, self.mask & visible[:, None])
-
 
 def concat_groups(groups: list[TokenGroup]) -> tuple[Tensor, Tensor, Tensor]:
     """Concatenates groups into (embeddings (B, L, D), visibility (B, L), roles (L,))."""
