@@ -121,7 +121,7 @@ def main() -> None:
                 "--policy.scheduler_warmup_steps=20",
                 "--policy.optimizer_lr=1e-3",
                 f"--output_dir={train}",
-                *cpu_policy_flags(audio_sample_rate=8000),
+                *cpu_policy_flags(),  # the sample rate comes from the data set
             ],
             log=out / "train.log",
         )

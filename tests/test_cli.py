@@ -39,3 +39,15 @@ def test_every_subcommand_is_registered():
         "train",
         "reproduce",
     }
+
+
+def test_recipe_tiny_model_size_matches_the_package_cpu_settings():
+    # configs/ is not installed with the package, so the CPU settings exist twice; keep them equal.
+    import yaml
+
+    from lerobot_fuse.tiny_backbone import CPU_FUSE_OVERRIDES
+
+    recipe = yaml.safe_load((Path(__file__).parents[1] / "configs" / "model_size" / "tiny.yaml").read_text())
+    recipe.pop("audio_sample_rate")  # fuse_sim's rate; the package's flags take it from the data set
+    normalise = {k: list(v) if isinstance(v, tuple) else v for k, v in CPU_FUSE_OVERRIDES.items()}
+    assert recipe == normalise
