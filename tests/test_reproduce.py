@@ -11,8 +11,9 @@ from pathlib import Path
 
 import pytest
 
+from lerobot_fuse.recipes.evaluation import two_stage_summary
 from lerobot_fuse.recipes.reproduce import CONDITIONS, EVAL_SETTINGS, reproduce
-from lerobot_fuse.recipes.results import episode_outcomes, wilson_interval
+from lerobot_fuse.recipes.results import collect, episode_outcomes, wilson_interval, write_markdown
 from lerobot_fuse.recipes.stages import STAGE_NAMES
 
 LEROBOT_FUSE = str(Path(sys.executable).with_name("lerobot-fuse"))
@@ -116,3 +117,36 @@ def test_wilson_interval_matches_the_textbook_values():
     low, high = wilson_interval(5, 10)
     assert (round(low, 3), round(high, 3)) == (0.237, 0.763)
     assert wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def test_two_stage_success_needs_the_first_stage(tmp_path):
+    # Written by the earlier scorer, which counted the simulator's success alone: the policy pressed
+    # the matching training button without ever pressing the blue one (seen in the --scale small run).
+    def episode(first_stage: bool, success: bool) -> dict:
+        return {"first_stage": first_stage, "success": success, "description_correct": first_stage}
+
+    episodes = [episode(False, True), episode(True, True), episode(True, False), episode(False, False)]
+    (tmp_path / "two_stage").mkdir()
+    record = {"n_episodes": 4, "successes": 2, "partial_successes": 1, "descriptions_correct": 2}
+    (tmp_path / "two_stage/fuse.json").write_text(json.dumps({**record, "episodes": episodes}))
+    assert two_stage_summary(episodes) == {
+        "n_episodes": 4,
+        "successes": 1,
+        "partial_successes": 1,
+        "skipped_first_stage": 1,
+        "descriptions_correct": 2,
+    }
+    results = collect(tmp_path, EVAL_SETTINGS, list(CONDITIONS))
+    assert results["two_stage"]["fuse"] == {
+        "n": 4,
+        "success": 1,
+        "partial": 1,
+        "skipped_first_stage": 1,
+        "descriptions_correct": 2,
+    }
+    write_markdown(results, EVAL_SETTINGS, tmp_path / "results.md", "# header")
+    row = next(
+        line for line in (tmp_path / "results.md").read_text().splitlines() if line.startswith("| FuSe |")
+    )
+    cells = [c.strip() for c in row.split("|")[1:-1]]
+    assert cells[2].startswith("25% ") and cells[3].startswith("50% ") and cells[5].startswith("25% ")

@@ -5,8 +5,10 @@ variant a blue reference button, never seen in training, plays a copy of one tra
 The policy is prompted with the visual command "Push the blue button."; once it has pressed it, the
 policy's own `describe` on the audio (the trailing microphone window) names the sound it heard, and
 that description is the new prompt (a training-style audio command, "Push the button that plays
-piano."). Success means the matching training button was pressed (the simulator's `is_success`);
-partial success means the first stage was done.
+piano."). Success means the first stage was done and then the matching training button was pressed
+(the simulator's `is_success`); pressing the matching button without pressing the blue one first is
+counted apart (`skipped_first_stage`), since it is a guess, not the task. Partial success means the
+first stage was done.
 
 `describe` scoring: on held-out expert episodes of the training tasks, the last frame (the target
 grasped or pressed, the microphone hearing it) is described once per sensor combination; a
@@ -69,6 +71,27 @@ def _policy_input(observation: dict, env_preprocessor, preprocessor, instruction
     return preprocessor(batch)
 
 
+def two_stage_summary(episodes: list[dict]) -> dict:
+    """Counts the outcomes of two-stage episode records (as `two_stage_episodes` writes them).
+
+    Args:
+        episodes: Records with "first_stage", "success" (the simulator's final `is_success`) and
+            "description_correct".
+
+    Returns:
+        ``{"n_episodes", "successes", "partial_successes", "skipped_first_stage",
+        "descriptions_correct"}``: a success needs both stages; a partial success is the first stage
+        alone; `skipped_first_stage` counts the matching button pressed without the first stage.
+    """
+    return {
+        "n_episodes": len(episodes),
+        "successes": sum(e["first_stage"] and e["success"] for e in episodes),
+        "partial_successes": sum(e["first_stage"] and not e["success"] for e in episodes),
+        "skipped_first_stage": sum(not e["first_stage"] and e["success"] for e in episodes),
+        "descriptions_correct": sum(e["description_correct"] for e in episodes),
+    }
+
+
 def two_stage_episodes(
     policy_path: str | Path,
     n_episodes: int,
@@ -88,8 +111,8 @@ def two_stage_episodes(
         out: Where to write the per-episode records as JSON (optional).
 
     Returns:
-        ``{"n_episodes", "successes", "partial_successes", "descriptions_correct", "episodes": [...]}``
-        where each episode records the first-stage outcome, the description and the final outcome.
+        `two_stage_summary`'s counts and ``"episodes"``: per episode the first-stage outcome, the
+        description and the final outcome.
     """
     import torch
 
@@ -146,13 +169,7 @@ def two_stage_episodes(
                 "steps": env.steps,
             }
         )
-    result = {
-        "n_episodes": n_episodes,
-        "successes": sum(e["success"] for e in episodes),
-        "partial_successes": sum(e["first_stage"] and not e["success"] for e in episodes),
-        "descriptions_correct": sum(e["description_correct"] for e in episodes),
-        "episodes": episodes,
-    }
+    result = {**two_stage_summary(episodes), "episodes": episodes}
     if out is not None:
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         Path(out).write_text(json.dumps(result, indent=2))

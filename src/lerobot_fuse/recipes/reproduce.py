@@ -308,7 +308,9 @@ def stage_report(run: Run) -> None:
         f"fuse_sim; {s.vision_episodes} vision-only and {s.multi_episodes} multisensory demonstrations per "
         f"training task ({', '.join(TRAIN_TASKS)}); pretraining {s.pretrain_steps} steps, finetuning "
         f"{s.train_steps} steps at batch {s.batch_size}; {s.eval_episodes} evaluation episodes per task and "
-        f"condition. Stage wall times (s): {', '.join(f'{k} {v:.0f}' for k, v in timings.items()) or 'n/a'}."
+        f"condition. Stage wall times (s): {', '.join(f'{k} {v:.0f}' for k, v in timings.items()) or 'n/a'} "
+        "(each is the time of the invocation that finished the stage: a resumed stage counts only the "
+        "part done after resuming)."
     )
     write_markdown(results, EVAL_SETTINGS, run.out / "results.md", header)
     if not write_plot(results, EVAL_SETTINGS, run.out / "results.png", f"fuse_sim, --scale {s.name}"):

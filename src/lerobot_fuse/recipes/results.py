@@ -6,6 +6,8 @@ import json
 import math
 from pathlib import Path
 
+from lerobot_fuse.recipes.evaluation import two_stage_summary
+
 CONDITION_LABELS = {
     "fuse": "FuSe",
     "vision_only": "Vision-only finetune",
@@ -63,12 +65,14 @@ def collect(out: Path, settings: dict[str, dict], conditions: list[str]) -> dict
                 }
         two_stage = out / "two_stage" / f"{condition}.json"
         if two_stage.is_file():
-            data = json.loads(two_stage.read_text())
+            # Counted again from the episode records, so files written by older versions score alike.
+            summary = two_stage_summary(json.loads(two_stage.read_text())["episodes"])
             results["two_stage"][condition] = {
-                "n": data["n_episodes"],
-                "success": data["successes"],
-                "partial": data["partial_successes"],
-                "descriptions_correct": data["descriptions_correct"],
+                "n": summary["n_episodes"],
+                "success": summary["successes"],
+                "partial": summary["partial_successes"],
+                "skipped_first_stage": summary["skipped_first_stage"],
+                "descriptions_correct": summary["descriptions_correct"],
             }
         describe = out / "describe" / f"{condition}.json"
         if describe.is_file():
@@ -108,14 +112,16 @@ def write_markdown(results: dict, settings: dict[str, dict], path: Path, header:
             "",
             "## Two-stage compositional task (press the unseen blue button, describe its sound, re-prompt)",
             "",
-            "| condition | n | full task | first stage (incl. full) | description names the sound |",
-            "| --- | --- | --- | --- | --- |",
+            "| condition | n | full task | first stage (incl. full) | description names the sound | "
+            "matching button without the first stage |",
+            "| --- | --- | --- | --- | --- | --- |",
         ]
         for condition, r in results["two_stage"].items():
             first = r["success"] + r["partial"]
             lines.append(
                 f"| {CONDITION_LABELS[condition]} | {r['n']} | {_rate(r['success'], r['n'])} | "
-                f"{_rate(first, r['n'])} | {_rate(r['descriptions_correct'], r['n'])} |"
+                f"{_rate(first, r['n'])} | {_rate(r['descriptions_correct'], r['n'])} | "
+                f"{_rate(r['skipped_first_stage'], r['n'])} |"
             )
     if results["describe"]:
         combos = list(next(iter(results["describe"].values())))
