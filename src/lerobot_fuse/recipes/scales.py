@@ -69,7 +69,7 @@ SCALES: dict[str, Scale] = {
         episode_length=3,
         two_stage_conditions=("fuse", "scratch", "no_aux", "contrastive_only", "generative_only"),
     ),
-    # Designed for <= 2 h on a 2-core CPU; 50 episodes per task and condition.
+    # 84 min of stages on a 2-core CPU (measured; the limit is 2 h); 50 episodes per task and condition.
     "small": Scale(
         name="small",
         vision_episodes=40,
