@@ -125,10 +125,13 @@ def train_step_time(policy, batch: dict, optimizer, device: str) -> float:
 
 
 def act_time(policy, observation: dict, device: str) -> float:
+    # As in lerobot-eval: eval mode, no autograd (a train-mode call after a train step measured noise).
+    policy.eval()
     policy.reset()
     _sync(device)
     start = time.perf_counter()
-    policy.select_action(observation)  # an empty queue: one full chunk prediction
+    with torch.no_grad():
+        policy.select_action(observation)  # an empty queue: one full chunk prediction
     _sync(device)
     return time.perf_counter() - start
 
@@ -211,7 +214,9 @@ def run(size: str, encoders: str, batch_size: int, reps: int, device: str, workd
     }
     times = {(kind, what): [] for kind in policies for what in ("train", "act")}
     for rep in range(reps + 1):  # the first repetition warms up and is dropped
-        for kind, (policy, _) in policies.items():
+        # Alternate which policy goes first, so neither always inherits the other's allocator state.
+        for kind in list(policies) if rep % 2 else list(policies)[::-1]:
+            policy = policies[kind][0]
             step = train_step_time(policy, batches[kind], optimizers[kind], device)
             act = act_time(policy, observations[kind], device)
             if rep:
