@@ -147,14 +147,21 @@ def _merge(parts: list[tuple[str, Path]], repo_id: str, root: Path, with_languag
         )
 
 
-def stage_record_vision(run: Run) -> None:
+def _record_training_tasks(
+    run: Run, part: str, repo_suffix: str, seed_key: str, episodes: int, vision_only: bool
+) -> list[tuple[str, Path]]:
+    """Records `episodes` demonstrations of each training task; returns their (repo id, root) pairs."""
     parts = []
     for i, task in enumerate(TRAIN_TASKS):
-        root = run.data("parts") / f"vision_{task}"
-        repo = f"fuse_sim/{task}_vision"
-        seed = SEEDS["vision"] + 10_000 * i
-        _record(task, run.scale.vision_episodes, root, repo, seed, True, run.scale)
+        root = run.data("parts") / f"{part}_{task}"
+        repo = f"fuse_sim/{task}{repo_suffix}"
+        _record(task, episodes, root, repo, SEEDS[seed_key] + 10_000 * i, vision_only, run.scale)
         parts.append((repo, root))
+    return parts
+
+
+def stage_record_vision(run: Run) -> None:
+    parts = _record_training_tasks(run, "vision", "_vision", "vision", run.scale.vision_episodes, True)
     _merge(parts, "fuse_sim/vision", run.data("vision"), with_language=False)
 
 
@@ -183,23 +190,11 @@ def stage_pretrain(run: Run) -> None:
 
 
 def stage_record_multisensory(run: Run) -> None:
-    parts = []
-    for i, task in enumerate(TRAIN_TASKS):
-        root = run.data("parts") / f"multi_{task}"
-        repo = f"fuse_sim/{task}"
-        _record(
-            task, run.scale.multi_episodes, root, repo, SEEDS["multisensory"] + 10_000 * i, False, run.scale
-        )
-        parts.append((repo, root))
+    parts = _record_training_tasks(run, "multi", "", "multisensory", run.scale.multi_episodes, False)
     _merge(parts, "fuse_sim/multisensory", run.data("multisensory"), with_language=True)
-    held_out = []
-    for i, task in enumerate(TRAIN_TASKS):
-        root = run.data("parts") / f"describe_{task}"
-        repo = f"fuse_sim/{task}_describe"
-        _record(
-            task, run.scale.describe_episodes, root, repo, SEEDS["describe"] + 10_000 * i, False, run.scale
-        )
-        held_out.append((repo, root))
+    held_out = _record_training_tasks(
+        run, "describe", "_describe", "describe", run.scale.describe_episodes, False
+    )
     _merge(held_out, "fuse_sim/describe", run.data("describe"), with_language=True)
 
 
