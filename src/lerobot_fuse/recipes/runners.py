@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import logging
 from collections.abc import Sequence
-from contextlib import nullcontext
 from pathlib import Path
 
 from lerobot_fuse.recipes.compose import as_lerobot_train_argv, format_command, recipe_args
@@ -125,7 +124,7 @@ def run_eval(
             policy_cache[key] = (policy, preprocessor, postprocessor)
     policy.eval()
     env_preprocessor, env_postprocessor = make_env_pre_post_processors(env_cfg=cfg.env, policy_cfg=cfg.policy)
-    with torch.no_grad(), nullcontext():
+    with torch.no_grad():
         info = eval_policy_all(
             envs=envs,
             policy=policy,
