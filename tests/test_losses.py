@@ -4,11 +4,11 @@ import math
 
 import torch
 
-from lerobot_fuse.contrastive import clip_loss
+from lerobot_fuse.contrastive import clip_loss, text_identity
 from lerobot_fuse.generative import COMBINATIONS, DescriptionDecoder, combination_index
 
 
-def _hand_clip(obs, lang, temperature):
+def _hand_clip(obs, lang, temperature, texts=None):
     def normalise(v):
         norm = math.sqrt(sum(x * x for x in v))
         return [x / (norm + 0.1) for x in v]
@@ -21,11 +21,15 @@ def _hand_clip(obs, lang, temperature):
         for i in range(n)
     ]
 
-    def cross_entropy(row, target):
-        return math.log(sum(math.exp(x) for x in row)) - row[target]
+    def cross_entropy(row, target, keep):
+        return math.log(sum(math.exp(x) for j, x in enumerate(row) if keep[j])) - row[target]
 
-    o2l = [cross_entropy(logits[i], i) for i in range(n)]
-    l2o = [cross_entropy([logits[j][i] for j in range(n)], i) for i in range(n)]
+    def keep(i):
+        # A batch-mate with the positive's own text is no negative (by hand: compare the strings).
+        return [j == i or texts is None or texts[j] != texts[i] for j in range(n)]
+
+    o2l = [cross_entropy(logits[i], i, keep(i)) for i in range(n)]
+    l2o = [cross_entropy([logits[j][i] for j in range(n)], i, keep(i)) for i in range(n)]
     return sum(0.5 * (a + b) for a, b in zip(o2l, l2o, strict=True)) / n
 
 
@@ -34,6 +38,27 @@ def test_clip_loss_matches_a_hand_computation():
     lang = [[1.0, 0.1, 0.0], [1.0, 1.0, 0.0], [-0.5, 0.2, 0.9]]
     got = clip_loss(torch.tensor(obs), torch.tensor(lang), torch.ones(3, dtype=torch.bool), torch.tensor(2.0))
     assert abs(got.item() - _hand_clip(obs, lang, 2.0)) < 1e-6
+
+
+def test_batch_mates_with_the_same_command_text_are_not_negatives():
+    obs = [[1.0, 0.0, 0.5], [0.0, 2.0, -1.0], [0.3, 0.3, 0.3], [0.9, -0.4, 0.2]]
+    lang = [[1.0, 0.1, 0.0], [1.0, 1.0, 0.0], [-0.5, 0.2, 0.9], [1.0, 0.1, 0.0]]
+    texts = ["Grab the red duck.", "Grab the blue paper.", "Grab the white rope.", "Grab the red duck."]
+    ids = torch.tensor([hash(t) for t in texts])
+    args = (torch.tensor(obs), torch.tensor(lang), torch.ones(4, dtype=torch.bool), torch.tensor(2.0))
+    got = clip_loss(*args, text_ids=ids)
+    assert abs(got.item() - _hand_clip(obs, lang, 2.0, texts)) < 1e-6
+    # Without the keys, the duplicate counts as a negative and the loss is larger.
+    assert clip_loss(*args).item() > got.item() + 0.05
+
+
+def test_text_identity_ignores_padding_and_tells_texts_apart():
+    tokens = torch.tensor([[5, 6, 7, 0], [5, 6, 7, 9], [5, 6, 8, 0], [7, 6, 5, 0], [0, 0, 0, 0]])
+    mask = torch.tensor([[1, 1, 1, 0], [1, 1, 1, 0], [1, 1, 1, 0], [1, 1, 1, 0], [0, 0, 0, 0]]).bool()
+    keys = text_identity(tokens, mask).tolist()
+    assert keys[0] == keys[1]  # same tokens, different padding
+    assert len({keys[0], keys[2], keys[3], keys[4]}) == 4  # one token changed; reordered; empty
+    assert keys[4] == 0
 
 
 def test_invalid_rows_are_neither_positives_nor_negatives():

@@ -487,3 +487,22 @@ def test_recording_is_deterministic_under_a_seed(tmp_path):
     assert (roots[0] / "meta/fuse_language.json").read_text() == (
         roots[1] / "meta/fuse_language.json"
     ).read_text()
+
+
+@pytest.mark.parametrize("task", ["tabletop", "buttons"])
+def test_privileged_target_probe_appends_the_target_position_to_the_state(task):
+    plain = FuseSimEnv(task=task, sensors="vision")
+    probe = FuseSimEnv(task=task, sensors="vision", privileged_target=True)
+    plain_obs, _ = plain.reset(seed=7)
+    probe_obs, _ = probe.reset(seed=7)
+    scene = probe.scene
+    if scene.target_kind == "object":
+        target = scene.objects[scene.target_index].position
+    else:
+        target = [*scene.buttons[scene.target_index].position[:2], probe_obs["agent_pos"][9]]
+    assert probe.observation_space["agent_pos"].shape == (10,)
+    assert probe.observation_space["agent_pos"].contains(probe_obs["agent_pos"])
+    np.testing.assert_array_equal(probe_obs["agent_pos"][:7], plain_obs["agent_pos"])
+    np.testing.assert_allclose(probe_obs["agent_pos"][7:], target)
+    # The probe is off by default: the recipes never see the target.
+    assert plain_obs["agent_pos"].shape == (7,)

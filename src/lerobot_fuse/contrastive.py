@@ -44,7 +44,32 @@ def _gather_across_processes(x: Tensor) -> tuple[Tensor, int]:
     return gathered, sum(counts[:rank])
 
 
-def clip_loss(observation: Tensor, language: Tensor, valid: Tensor, temperature: Tensor) -> Tensor:
+def text_identity(tokens: Tensor, mask: Tensor) -> Tensor:
+    """An int64 key per command, equal exactly when two commands have the same tokens.
+
+    Args:
+        tokens: (..., T) token ids.
+        mask: (..., T) bool, True on real tokens (padding does not count).
+
+    Returns:
+        (...) int64 keys: a polynomial hash modulo a 61-bit prime (collisions are negligible for
+        the few hundred distinct commands of a batch). An empty command gets key 0.
+    """
+    prime, base = (1 << 61) - 1, 1_000_003
+    key = torch.zeros(tokens.shape[:-1], dtype=torch.int64, device=tokens.device)
+    for t in range(tokens.shape[-1]):
+        step = (key * base + tokens[..., t].long() + 1) % prime
+        key = torch.where(mask[..., t], step, key)
+    return key
+
+
+def clip_loss(
+    observation: Tensor,
+    language: Tensor,
+    valid: Tensor,
+    temperature: Tensor,
+    text_ids: Tensor | None = None,
+) -> Tensor:
     """Symmetric InfoNCE over the batch (and every process's batch under data parallelism).
 
     Args:
@@ -52,6 +77,10 @@ def clip_loss(observation: Tensor, language: Tensor, valid: Tensor, temperature:
         language: (B, E) language embeddings; row i is the positive of observation i.
         valid: (B,) bool; invalid rows (an empty command) are neither positives nor negatives.
         temperature: Scalar multiplier of the similarities.
+        text_ids: (B,) keys of the command texts (`text_identity`). A batch-mate whose command is the
+            same text as row i's is no negative of row i: its pair is left out of row i's softmax (in
+            both directions), since no embedding can tell identical texts apart. None: every other row
+            is a negative.
 
     Returns:
         Mean of the observation->language and language->observation cross-entropies over the valid
@@ -66,9 +95,15 @@ def clip_loss(observation: Tensor, language: Tensor, valid: Tensor, temperature:
     # Only valid local rows are scored: an invalid row's own column is blocked, so its loss is undefined.
     rows = valid.nonzero().squeeze(1)
     targets = rows + offset
-    blocked = torch.finfo(obs.dtype).min
-    logits_o2l = (obs[rows] @ all_lang.T * temperature).masked_fill(~all_valid[None], blocked)
-    logits_l2o = (lang[rows] @ all_obs.T * temperature).masked_fill(~all_valid[None], blocked)
+    blocked = ~all_valid[None].expand(rows.numel(), -1)
+    if text_ids is not None:
+        all_ids, _ = _gather_across_processes(text_ids)
+        same_text = text_ids[rows][:, None] == all_ids[None]
+        same_text[torch.arange(rows.numel(), device=rows.device), targets] = False
+        blocked = blocked | same_text
+    lowest = torch.finfo(obs.dtype).min
+    logits_o2l = (obs[rows] @ all_lang.T * temperature).masked_fill(blocked, lowest)
+    logits_l2o = (lang[rows] @ all_obs.T * temperature).masked_fill(blocked, lowest)
     if rows.numel() == 0:
         return (logits_o2l.sum() + logits_l2o.sum()) * 0.0
     return 0.5 * (F.cross_entropy(logits_o2l, targets) + F.cross_entropy(logits_l2o, targets))
@@ -97,19 +132,29 @@ class ContrastiveHead(nn.Module):
         padding[:, 0] &= token_mask.any(dim=1)
         return self.language_out(self.pooling(self.text_projection(token_features), padding))
 
-    def loss(self, observation: Tensor, commands: Tensor, valid: Tensor) -> Tensor:
+    def loss(
+        self, observation: Tensor, commands: Tensor, valid: Tensor, text_ids: Tensor | None = None
+    ) -> Tensor:
         """Average of `clip_loss` over the command types that have a valid command in the batch.
 
         Args:
             observation: (B, E) observation embeddings.
             commands: (B, K, E) embeddings of K command types.
             valid: (B, K) bool validity of each command.
+            text_ids: (B, K) keys of the command texts (`text_identity`); batch-mates with the same
+                text are not negatives of each other.
         """
         # Every type is computed on every process (the gathers must match); types with no valid
         # command in the local batch do not dilute the average.
         losses = torch.stack(
             [
-                clip_loss(observation, commands[:, k], valid[:, k], self.temperature)
+                clip_loss(
+                    observation,
+                    commands[:, k],
+                    valid[:, k],
+                    self.temperature,
+                    None if text_ids is None else text_ids[:, k],
+                )
                 for k in range(commands.shape[1])
             ]
         )

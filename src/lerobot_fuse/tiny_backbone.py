@@ -84,6 +84,30 @@ SIZES: dict[str, dict] = {
         "vocab_size": 1024,
         "smolvla": dict(num_vlm_layers=4, resize_imgs_with_padding=(64, 64), chunk_size=4, n_action_steps=4),
     },
+    # The reproduction's CPU size: 64 image tokens per camera (patch 8, no pixel shuffle) so that a
+    # fuse_sim object, a few pixels wide, falls in a token of its own; a 4x wider language model.
+    "cpu": {
+        "text": dict(
+            hidden_size=128,
+            intermediate_size=256,
+            num_hidden_layers=4,
+            num_attention_heads=4,
+            num_key_value_heads=2,
+            head_dim=32,
+            max_position_embeddings=1024,
+        ),
+        "vision": dict(
+            hidden_size=64,
+            intermediate_size=128,
+            num_hidden_layers=2,
+            num_attention_heads=2,
+            image_size=64,
+            patch_size=8,
+        ),
+        "scale_factor": 1,
+        "vocab_size": 1024,
+        "smolvla": dict(num_vlm_layers=4, resize_imgs_with_padding=(64, 64), chunk_size=4, n_action_steps=4),
+    },
     "base": {
         "text": dict(
             hidden_size=960,
@@ -195,7 +219,7 @@ def build_vlm_dir(out_dir: Path, size: str = "tiny") -> Path:
         pad_token_id=tokenizer.pad_token_id,
     )
     config.save_pretrained(out_dir)
-    if size == "tiny":
+    if size != "base":
         # Small enough to store; `base` writes only the config (SmolVLA builds random weights from it).
         SmolVLMForConditionalGeneration(config).save_pretrained(out_dir)
     image_seq_len = (image_size // spec["vision"]["patch_size"]) ** 2 // spec["scale_factor"] ** 2

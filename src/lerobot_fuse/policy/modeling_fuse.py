@@ -21,7 +21,7 @@ from torch import Tensor, nn
 
 from lerobot_fuse.attention import Role, TokenGroup
 from lerobot_fuse.backbones import make_backbone
-from lerobot_fuse.contrastive import ContrastiveHead
+from lerobot_fuse.contrastive import ContrastiveHead, text_identity
 from lerobot_fuse.encoders import AudioEncoder, TactileEncoder
 from lerobot_fuse.generative import COMBINATIONS, DescriptionDecoder, combination_index
 from lerobot_fuse.language import COMMAND_INDEX
@@ -221,7 +221,10 @@ class FuseModel(nn.Module):
                 features, token_mask[:, CONTRASTIVE_COMMANDS].flatten(0, 1)
             )
             language = language.reshape(*command_tokens.shape[:2], -1)
-            contrastive = self.contrastive.loss(observation, language, valid[:, CONTRASTIVE_COMMANDS])
+            text_ids = text_identity(command_tokens, token_mask[:, CONTRASTIVE_COMMANDS])
+            contrastive = self.contrastive.loss(
+                observation, language, valid[:, CONTRASTIVE_COMMANDS], text_ids
+            )
         if config.beta > 0:
             generative_outputs = outputs[1:] if config.lambda_ > 0 else outputs
             command = [COMMAND_INDEX[c] for c in combos]

@@ -23,6 +23,11 @@ def _add_env_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="buttons: draw the colour-to-sound map per episode",
     )
+    parser.add_argument(
+        "--privileged-target",
+        action="store_true",
+        help="diagnostic probe: append the target's x, y, z to the state (never for the recipes)",
+    )
 
 
 def _env_kwargs(args: argparse.Namespace) -> dict:
@@ -34,6 +39,7 @@ def _env_kwargs(args: argparse.Namespace) -> dict:
         "tactile_width": args.tactile_size,
         "sample_rate": args.sample_rate,
         "shuffle_button_sounds": args.shuffle_button_sounds,
+        "privileged_target": args.privileged_target,
     }
 
 

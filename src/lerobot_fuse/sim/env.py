@@ -81,6 +81,9 @@ class FuseSimEnv(gym.Env):
         linger_steps: Steps the episode goes on after its outcome is decided (so the data show it).
         episode_length: Truncation limit in steps; None for the task's default.
         render_mode: Only "rgb_array" (a composite of every sensor).
+        privileged_target: A diagnostic probe, never for the recipes: append the target's x, y, z to
+            the state (10 values), so a policy need not find the target by perception or language.
+            If a policy learns with it and not without, perception and grounding are what fail.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": FPS}
@@ -103,6 +106,7 @@ class FuseSimEnv(gym.Env):
         linger_steps: int = 2,
         episode_length: int | None = None,
         render_mode: str | None = "rgb_array",
+        privileged_target: bool = False,
     ) -> None:
         for key, value, choices in (
             ("task", task, TASKS),
@@ -135,6 +139,7 @@ class FuseSimEnv(gym.Env):
         self._max_episode_steps = int(episode_length or DEFAULT_EPISODE_STEPS[task])
         self.render_mode = render_mode
         self.sample_rate = int(sample_rate)
+        self.privileged_target = bool(privileged_target)
 
         self.cameras = SceneRenderer(camera_height, camera_width)
         self.tactile = TactileRenderer(tactile_height, tactile_width) if sensors == "all" else None
@@ -144,9 +149,13 @@ class FuseSimEnv(gym.Env):
         spaces: dict[str, gym.Space] = {
             "pixels": gym.spaces.Dict({"primary": camera_space, "wrist": camera_space}),
             "agent_pos": gym.spaces.Box(
-                np.concatenate([WORKSPACE_LOW, [-np.pi] * 3, [0.0]]).astype(np.float32),
-                np.concatenate([WORKSPACE_HIGH, [np.pi] * 3, [1.0]]).astype(np.float32),
-                (STATE_DIM,),
+                np.concatenate(
+                    [WORKSPACE_LOW, [-np.pi] * 3, [0.0], WORKSPACE_LOW[: self.state_dim - 7]]
+                ).astype(np.float32),
+                np.concatenate(
+                    [WORKSPACE_HIGH, [np.pi] * 3, [1.0], WORKSPACE_HIGH[: self.state_dim - 7]]
+                ).astype(np.float32),
+                (self.state_dim,),
                 np.float32,
             ),
         }
@@ -384,9 +393,28 @@ class FuseSimEnv(gym.Env):
     # ----------------------------------------------------------------------------------------------
     # Observations.
 
+    @property
+    def state_dim(self) -> int:
+        """Length of `agent_pos`: 7, or 10 with the `privileged_target` probe."""
+        return STATE_DIM + (3 if self.privileged_target else 0)
+
+    def target_position(self) -> np.ndarray:
+        """x, y, z of the target object's base or the target button's top (float32 (3,))."""
+        scene = self.scene
+        if scene.target_kind == "button":
+            xy = scene.buttons[scene.target_index].position[:2]
+            return np.array([xy[0], xy[1], BUTTON_HEIGHT], np.float32)
+        return np.asarray(scene.objects[scene.target_index].position, np.float32)
+
     def state(self) -> np.ndarray:
-        """Proprioception: fingertip x, y, z, roll, pitch, yaw, gripper opening (float32 (7,))."""
-        return np.concatenate([self.position, self.rpy, [self.opening]]).astype(np.float32)
+        """Proprioception: fingertip x, y, z, roll, pitch, yaw, gripper opening (float32 (7,)).
+
+        With the `privileged_target` probe, the target's position follows (float32 (10,)).
+        """
+        parts = [self.position, self.rpy, [self.opening]]
+        if self.privileged_target:
+            parts.append(self.target_position())
+        return np.concatenate(parts).astype(np.float32)
 
     def _observe(self) -> dict[str, Any]:
         primary, wrist = self.cameras.render(

@@ -109,6 +109,7 @@ class FuseSimEnvConfig(EnvConfig):
         compositional_variant: "object", "button" or "mixed".
         has_mic: Whether the microphone is present.
         linger_steps: Steps an episode continues after its outcome is decided.
+        privileged_target: Diagnostic probe only: the state also holds the target's position.
     """
 
     task: str | None = "tabletop"
@@ -127,6 +128,7 @@ class FuseSimEnvConfig(EnvConfig):
     compositional_variant: str = "mixed"
     has_mic: bool = True
     linger_steps: int = 2
+    privileged_target: bool = False
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
 
@@ -137,7 +139,9 @@ class FuseSimEnvConfig(EnvConfig):
         tactile = (self.tactile_height, self.tactile_width, 3)
         self.features = {
             ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,)),
-            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(STATE_DIM,)),
+            "agent_pos": PolicyFeature(
+                type=FeatureType.STATE, shape=(STATE_DIM + (3 if self.privileged_target else 0),)
+            ),
             "pixels/primary": PolicyFeature(type=FeatureType.VISUAL, shape=camera),
             "pixels/wrist": PolicyFeature(type=FeatureType.VISUAL, shape=camera),
         }
@@ -186,6 +190,7 @@ class FuseSimEnvConfig(EnvConfig):
             "compositional_variant": self.compositional_variant,
             "has_mic": self.has_mic,
             "linger_steps": self.linger_steps,
+            "privileged_target": self.privileged_target,
             "episode_length": self.episode_length or None,
         }
 

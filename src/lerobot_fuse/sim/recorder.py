@@ -106,7 +106,11 @@ def dataset_features(env: FuseSimEnv, vision_only: bool = False) -> dict[str, di
     features: dict[str, dict] = {
         "observation.images.primary": {"dtype": "video", "shape": camera, "names": IMAGE_NAMES},
         "observation.images.wrist": {"dtype": "video", "shape": camera, "names": IMAGE_NAMES},
-        "observation.state": {"dtype": "float32", "shape": (STATE_DIM,), "names": STATE_NAMES},
+        "observation.state": {
+            "dtype": "float32",
+            "shape": (env.state_dim,),
+            "names": STATE_NAMES + [f"target_{axis}" for axis in "xyz"][: env.state_dim - STATE_DIM],
+        },
         "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": ACTION_NAMES},
     }
     if env.sensors == "all" and not vision_only:

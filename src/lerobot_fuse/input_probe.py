@@ -1,0 +1,165 @@
+"""`lerobot-fuse input-probe`: which inputs does a trained policy use? Swap one between frames, watch the loss.
+
+For a batch of data set frames, the training loss is computed once as recorded and once per input group
+with that group's values given to each frame from another frame (a derangement of the batch), with the
+same seed for everything random (flow-matching noise and time, instruction sampling). A group the policy
+relies on raises the loss when swapped; one it ignores leaves the loss unchanged. The `task` group is
+the grounding signal: its gap stays near zero for a policy that does not read the instruction.
+
+Works for any LeRobot policy whose `forward` returns the training loss (FuSe and plain SmolVLA alike).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import random
+from pathlib import Path
+
+# Input groups and the batch keys each one swaps (matched by prefix).
+GROUP_PREFIXES: dict[str, tuple[str, ...]] = {
+    "task": ("task",),
+    "cameras": ("observation.images.",),
+    "state": ("observation.state",),
+    "tactile": ("observation.tactile.",),
+    "audio": ("observation.audio.",),
+}
+
+
+def _seed_all(seed: int) -> None:
+    import numpy as np
+    import torch
+
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def swap_group(batch: dict, prefixes: tuple[str, ...], permutation: list[int]) -> dict:
+    """A copy of `batch` whose keys starting with one of `prefixes` are reordered by `permutation`.
+
+    Raises:
+        KeyError: When no key of the batch matches (the group is absent, so swapping it means nothing).
+    """
+    import torch
+
+    swapped = dict(batch)
+    matched = [k for k in batch if k.startswith(prefixes)]
+    if not matched:
+        raise KeyError(f"input probe: no batch key starts with {prefixes}; keys: {sorted(batch)}")
+    for key in matched:
+        value = batch[key]
+        if isinstance(value, torch.Tensor):
+            swapped[key] = value[torch.as_tensor(permutation)]
+        else:
+            swapped[key] = [value[i] for i in permutation]
+    return swapped
+
+
+def derangement(n: int, episodes: list[int], seed: int) -> list[int]:
+    """A permutation of range(n) sending every frame to a frame of another episode where possible."""
+    rng = random.Random(seed)
+    order = list(range(n))
+    for _ in range(100):
+        rng.shuffle(order)
+        if all(episodes[i] != episodes[j] for i, j in enumerate(order)):
+            return order
+    return [(i + 1) % n for i in range(n)]
+
+
+def probe_inputs(
+    policy_path: str | Path,
+    dataset_root: str | Path,
+    repo_id: str,
+    num_frames: int = 64,
+    seed: int = 0,
+    device: str = "cpu",
+    groups: tuple[str, ...] | None = None,
+) -> dict[str, float]:
+    """Loss of a checkpoint on data set frames as recorded and with each input group swapped.
+
+    Args:
+        policy_path: A LeRobot policy checkpoint (``.../pretrained_model``) or hub id.
+        dataset_root: Root of the LeRobotDataset to take frames from (usually the training set).
+        repo_id: Its repo id.
+        num_frames: Frames in the batch, drawn uniformly without replacement.
+        seed: Seed of the frame draw, the derangement and everything random in the loss.
+        device: Torch device.
+        groups: Input groups to swap (keys of `GROUP_PREFIXES`); None: every group the batch has.
+
+    Returns:
+        {"recorded": loss, "<group>": loss with that group swapped, ...}.
+    """
+    import torch
+    from lerobot.configs import PreTrainedConfig
+    from lerobot.datasets.factory import resolve_delta_timestamps
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+
+    config = PreTrainedConfig.from_pretrained(policy_path)
+    config.device = device
+    policy = get_policy_class(config.type).from_pretrained(policy_path, config=config)
+    policy.to(device)
+    policy.eval()  # no dropout; the loss path is the same as in training
+    preprocessor, _ = make_pre_post_processors(
+        policy.config,
+        pretrained_path=str(policy_path),
+        preprocessor_overrides={"device_processor": {"device": device}},
+    )
+    meta = LeRobotDatasetMetadata(repo_id, root=dataset_root)
+    dataset = LeRobotDataset(
+        repo_id, root=dataset_root, delta_timestamps=resolve_delta_timestamps(policy.config, meta)
+    )
+    rng = random.Random(seed)
+    indices = rng.sample(range(len(dataset)), min(num_frames, len(dataset)))
+    items = [dataset[i] for i in indices]
+    raw = torch.utils.data.default_collate(items)
+    permutation = derangement(len(indices), [int(i["episode_index"]) for i in items], seed)
+
+    def loss_of(batch: dict) -> float:
+        _seed_all(seed)
+        with torch.no_grad():
+            loss, _ = policy.forward(preprocessor(dict(batch)))
+        return float(loss)
+
+    results = {"recorded": loss_of(raw)}
+    for name in groups or tuple(GROUP_PREFIXES):
+        prefixes = GROUP_PREFIXES[name]
+        if groups is None and not any(k.startswith(prefixes) for k in raw):
+            continue
+        results[name] = loss_of(swap_group(raw, prefixes, permutation))
+    return results
+
+
+def _run(args: argparse.Namespace) -> int:
+    groups = tuple(g for g in args.groups.split(",") if g) if args.groups else None
+    unknown = set(groups or ()) - set(GROUP_PREFIXES)
+    if unknown:
+        raise SystemExit(f"--groups: expected names from {sorted(GROUP_PREFIXES)}, found {sorted(unknown)}")
+    results = probe_inputs(
+        args.policy_path, args.dataset_root, args.repo_id, args.frames, args.seed, args.device, groups
+    )
+    recorded = results["recorded"]
+    print(f"{'input swapped':<16}{'loss':>10}{'gap':>10}")
+    for name, loss in results.items():
+        print(f"{name:<16}{loss:>10.4f}{loss - recorded:>+10.4f}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2))
+    logging.info("Probed %s on %d frames of %s", args.policy_path, args.frames, args.dataset_root)
+    return 0
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "input-probe", help="loss with each input swapped between frames: which inputs a policy uses"
+    )
+    parser.add_argument("--policy-path", required=True, help="policy checkpoint dir or hub id")
+    parser.add_argument("--dataset-root", required=True, type=Path)
+    parser.add_argument("--repo-id", required=True)
+    parser.add_argument("--frames", type=int, default=64, help="frames in the probe batch (default 64)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--groups", default="", help=f"comma-separated subset of {','.join(GROUP_PREFIXES)}")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--json", default="", help="also write the results to this JSON file")
+    parser.set_defaults(func=_run)

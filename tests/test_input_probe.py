@@ -1,0 +1,39 @@
+"""`lerobot-fuse input-probe`: the loss with one input swapped between frames."""
+
+import torch
+
+from lerobot_fuse.input_probe import derangement, probe_inputs, swap_group
+
+
+def test_derangement_sends_every_frame_to_another_episode():
+    episodes = [0, 0, 0, 1, 1, 2, 2, 2, 3]
+    order = derangement(len(episodes), episodes, seed=3)
+    assert sorted(order) == list(range(len(episodes)))
+    assert all(episodes[i] != episodes[j] for i, j in enumerate(order))
+
+
+def test_swap_group_reorders_only_the_group():
+    batch = {
+        "observation.state": torch.arange(3.0)[:, None],
+        "observation.images.primary": torch.arange(3.0),
+        "task": ["a", "b", "c"],
+    }
+    swapped = swap_group(batch, ("task",), [2, 0, 1])
+    assert swapped["task"] == ["c", "a", "b"]
+    assert swapped["observation.state"] is batch["observation.state"]
+    state = swap_group(batch, ("observation.state",), [1, 2, 0])["observation.state"]
+    assert torch.equal(state[:, 0], torch.tensor([1.0, 2.0, 0.0]))
+
+
+def test_probe_is_deterministic_and_swapping_the_state_changes_the_loss(
+    make_policy, table_path, dataset_root, tmp_path
+):
+    policy, preprocessor, postprocessor = make_policy(language_table_path=table_path)
+    checkpoint = tmp_path / "ckpt"
+    for part in (policy, preprocessor, postprocessor):
+        part.save_pretrained(checkpoint)
+    first = probe_inputs(checkpoint, dataset_root, "local/fuse_tiny", num_frames=8, seed=1)
+    second = probe_inputs(checkpoint, dataset_root, "local/fuse_tiny", num_frames=8, seed=1)
+    assert first == second
+    assert set(first) == {"recorded", "task", "cameras", "state", "tactile", "audio"}
+    assert abs(first["state"] - first["recorded"]) > 1e-4
