@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from lerobot_fuse.language import COMMAND_ORDER, NUM_COMMANDS, LanguageTable
+from lerobot_fuse.sensor_files import SensorFiles, load_frame
 from lerobot_fuse.sim import FuseSimEnv
 from lerobot_fuse.sim.audio import AudioStream, sound_bank
 from lerobot_fuse.sim.expert import (
@@ -347,11 +348,11 @@ def test_record_writes_the_schema_losslessly_with_its_language_table(tmp_path):
     assert sim_main(args + ["--camera-size", "32", "--tactile-size", "16", "--repo-id", "test/bag"]) == 0
     dataset = LeRobotDataset("test/bag", root=root)
     assert dataset.meta.fps == 5 and dataset.num_episodes == 2
-    features = dataset.meta.features
+    features = {**dataset.meta.features, **SensorFiles(root).features}
     assert features["observation.images.primary"]["dtype"] == "video"
     assert features["observation.tactile.left"]["dtype"] == "image"
     assert features["observation.audio.waveform"]["info"]["sample_rate"] == 8000
-    frame = dataset[0]
+    frame = load_frame(dataset, 0)
     shapes = {k: tuple(v.shape) for k, v in frame.items() if k.startswith("observation.") or k == "action"}
     assert shapes == {
         "observation.images.primary": (3, 32, 32),
@@ -369,7 +370,12 @@ def test_record_writes_the_schema_losslessly_with_its_language_table(tmp_path):
     env = FuseSimEnv(task="bag", camera_height=32, camera_width=32, tactile_height=16, tactile_width=16)
     trajectory = _expert_trajectory(env, seed=7)
     for index in range(len(trajectory) - 1):
-        stored = (dataset[index]["observation.tactile.left"] * 255).round().to(torch.uint8).permute(1, 2, 0)
+        stored = (
+            (load_frame(dataset, index)["observation.tactile.left"] * 255)
+            .round()
+            .to(torch.uint8)
+            .permute(1, 2, 0)
+        )
         assert np.array_equal(stored.numpy(), trajectory[index]["tactile_left"]), index
     assert dataset[0]["task"] == env.task
     table = LanguageTable.load(root / "meta" / "fuse_language.json")
@@ -480,7 +486,7 @@ def test_recording_is_deterministic_under_a_seed(tmp_path):
     assert len(first) == len(second)
     keys = ["observation.state", "action", "observation.audio.waveform", "observation.tactile.left"]
     for index in range(len(first)):
-        a, b = first[index], second[index]
+        a, b = load_frame(first, index), load_frame(second, index)
         assert a["task"] == b["task"]
         for key in keys:
             assert torch.equal(a[key], b[key]), (index, key)

@@ -35,6 +35,7 @@ def describe_frames(
     from lerobot.policies.factory import make_pre_post_processors
 
     from lerobot_fuse.policy.modeling_fuse import FusePolicy
+    from lerobot_fuse.sensor_files import load_frame
 
     policy = FusePolicy.from_pretrained(policy_path)
     policy.to(device)
@@ -48,7 +49,7 @@ def describe_frames(
     for index in frames:
         if not 0 <= index < len(dataset):
             raise IndexError(f"--frames: index {index} outside the data set's {len(dataset)} frames")
-        item = dataset[index]
+        item = load_frame(dataset, index)  # with the tactile and audio of the sensor-file layout
         # Without an action the preprocessor keeps the instruction as is (no sampling), as when acting.
         observation = {k: v for k, v in item.items() if k.startswith("observation.") or k == "task"}
         observation = {

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTrainedConfig
 from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
@@ -272,6 +273,23 @@ class FuseConfig(PreTrainedConfig):
                     f"optional_sensors if some data has no touch)"
                 )
 
+    def add_sensor_file_features(self, root: str | Path | None) -> None:
+        """Adds the features a data set keeps in FuSe sensor files (``meta/fuse_sensors.json``).
+
+        LeRobot types only the parquet and video features of a data set; tactile frames and audio in the
+        sensor-file layout (`lerobot_fuse.sensor_files`) are typed here the same way, and the waveform's
+        sample rate is adopted from them. Idempotent; a data set in the row layout changes nothing.
+        """
+        from lerobot_fuse.sensor_files import SensorFiles, is_sensor_files_dataset
+
+        if not is_sensor_files_dataset(root):
+            return
+        files = SensorFiles(root)
+        for key, feature in files.policy_features().items():
+            if key not in self.sensor_features:
+                self.input_features.setdefault(key, feature)
+        self.set_dataset_feature_metadata(files.features)
+
     def set_dataset_feature_metadata(self, features: dict[str, dict]) -> None:
         """Adopts the waveform's sample rate from the data set's feature info (LeRobot calls this hook).
 
@@ -306,8 +324,10 @@ class FuseConfig(PreTrainedConfig):
         )
 
     @property
-    def observation_delta_indices(self) -> list[int]:
-        return [0]
+    def observation_delta_indices(self) -> None:
+        # No observation history: LeRobot then reads each observation from the sample's own row instead
+        # of querying one more (fully decoded) row per observation key, and adds no time axis.
+        return None
 
     @property
     def action_delta_indices(self) -> list[int]:

@@ -279,10 +279,13 @@ class FusePolicy(PreTrainedPolicy):
 
         Args:
             config: The FuSe config.
-            **kwargs: `dataset_stats` and `dataset_meta` passed by LeRobot's factory (unused here: the
-                processors normalise, and the language table is read by the preprocessor).
+            **kwargs: `dataset_stats` and `dataset_meta` passed by LeRobot's factory (the processors
+                normalise and read the language table; `dataset_meta` only names the sensor-file features).
         """
         super().__init__(config)
+        dataset_meta = kwargs.get("dataset_meta")
+        if dataset_meta is not None:
+            config.add_sensor_file_features(getattr(dataset_meta, "root", None))
         config.validate_features()
         self.config = config
         self.model = FuseModel(config)

@@ -1,6 +1,7 @@
 """Pre- and post-processing pipelines of the FuSe policy, and FuSe's own processor steps.
 
-Preprocessing: rename, batch dim, FuSe language (instruction sampling and the modal commands), newline,
+Preprocessing: rename, batch dim, sensor files (tactile and audio of a data set in the sensor-file
+layout), FuSe language (instruction sampling and the modal commands), newline,
 tokenisation of the instruction, device, normalisation of state and action only, tactile background
 subtraction and resize, audio waveform to log-mel. Postprocessing: unnormalise, to CPU.
 """
@@ -30,6 +31,7 @@ from torch import Tensor
 from lerobot_fuse.encoders import LogMelSpectrogram, background_subtract
 from lerobot_fuse.language import LanguageTable, sample_instruction
 from lerobot_fuse.policy.configuration_fuse import FuseConfig
+from lerobot_fuse.sensor_files import FuseSensorFilesProcessorStep
 
 COMMAND_TOKENS = "observation.language.fuse_command_tokens"
 COMMAND_MASK = "observation.language.fuse_command_attention_mask"
@@ -309,6 +311,8 @@ def make_fuse_pre_post_processors(
     """
     from lerobot_fuse.backbones import tokenizer_name
 
+    dataset_root = getattr(getattr(config, "_runtime_dataset_meta", None), "root", None)
+    config.add_sensor_file_features(dataset_root)
     if any(key in config.input_features for key in config.sensor_keys):
         config.validate_features()
     steps = make_default_policy_processor_steps(config, dataset_stats)
@@ -316,6 +320,7 @@ def make_fuse_pre_post_processors(
     input_steps = [
         steps.rename_observations,
         steps.add_batch_dim,
+        FuseSensorFilesProcessorStep(root=None if dataset_root is None else str(dataset_root)),
         FuseLanguageProcessorStep(
             language_table=load_language_table(config).to_dict(),
             tokenizer_name=tokenizer,

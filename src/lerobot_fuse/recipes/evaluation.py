@@ -195,6 +195,7 @@ def score_describe(
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from lerobot_fuse.language import LanguageTable
+    from lerobot_fuse.sensor_files import load_frame
 
     policy, preprocessor, _ = _load(Path(policy_path))
     dataset = LeRobotDataset(repo_id, root=dataset_root)
@@ -204,7 +205,7 @@ def score_describe(
     episodes = dataset.meta.episodes
     for episode in range(dataset.meta.total_episodes):
         last = int(episodes[episode]["dataset_to_index"]) - 1
-        item = dataset[last]
+        item = load_frame(dataset, last)  # with the tactile and audio of the sensor-file layout
         task = item["task"]
         entry = table.entry(task)
         observation = {

@@ -1,8 +1,11 @@
 """Records scripted-expert demonstrations of `fuse_sim` as a LeRobotDataset v3 in the FuSe schema.
 
 The multisensory variant carries every key of DESIGN section 3 that the simulator has (cameras as
-video, tactile frames and their backgrounds as lossless images, the trailing audio window, the
-microphone bit, state, action, the simple instruction as `task`) and writes `meta/fuse_language.json`.
+video, tactile frames and their backgrounds lossless, the trailing audio window, the microphone bit,
+state, action, the simple instruction as `task`) and writes `meta/fuse_language.json`. By default the
+tactile frames, backgrounds and audio go to sensor files beside the parquet rows
+(`lerobot_fuse.sensor_files`: one array per episode and key, the audio as its sample stream); the
+`rows` layout keeps them as parquet columns, as earlier versions did.
 The vision-only variant, for pretraining a backbone on the same scenes, keeps cameras, state, action
 and the simple instruction only. Episode `i` is recorded from `env.reset(seed=seed + attempt)`, so a
 seed fixes the whole data set.
@@ -13,13 +16,13 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from lerobot_fuse.language import LANGUAGE_TABLE_PATH, NUM_COMMANDS, InstructionEntry, LanguageTable, rephrase
+from lerobot_fuse.sensor_files import SensorFiles, default_sensor_keys, split_features
 from lerobot_fuse.sim.env import ACTION_DIM, FPS, STATE_DIM, FuseSimEnv
 from lerobot_fuse.sim.env_config import AUDIO_KEYS, TACTILE_KEYS
 from lerobot_fuse.sim.expert import ScriptedExpert
@@ -27,56 +30,7 @@ from lerobot_fuse.sim.expert import ScriptedExpert
 STATE_NAMES = ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]
 ACTION_NAMES = ["delta_x", "delta_y", "delta_z", "delta_roll", "delta_pitch", "delta_yaw", "gripper"]
 IMAGE_NAMES = ["height", "width", "channel"]
-# Float features wider than this get their per-dimension statistics computed in one vectorised pass.
-WIDE_VECTOR_DIMS = 256
-
-
-@contextlib.contextmanager
-def fast_wide_vector_stats() -> Iterator[None]:
-    """Computes the episode statistics of wide float features (the audio window) vectorised.
-
-    LeRobot's `compute_episode_stats` estimates each dimension's quantiles with its own running
-    histogram, one Python-level pass per dimension: for an 8000-sample audio window that is about 7 s
-    per episode, 50x the cost of simulating and encoding it. Inside this context the writer's
-    `compute_episode_stats` computes the same statistics (min, max, mean, std, count and the same
-    quantile keys, exact per episode via `np.quantile`) for float features wider than
-    `WIDE_VECTOR_DIMS` and delegates every other feature to LeRobot's function. The original is
-    restored on exit.
-    """
-    from lerobot.datasets import compute_stats, dataset_writer
-
-    original = dataset_writer.compute_episode_stats
-
-    def compute(episode_data: dict, features: dict, quantile_list: list[float] | None = None) -> dict:
-        quantiles = quantile_list or compute_stats.DEFAULT_QUANTILES
-        wide = {
-            key
-            for key, data in episode_data.items()
-            if features[key]["dtype"] in ("float32", "float64")
-            and isinstance(data, np.ndarray)
-            and data.ndim == 2
-            and data.shape[1] > WIDE_VECTOR_DIMS
-        }
-        stats = original({k: v for k, v in episode_data.items() if k not in wide}, features, quantile_list)
-        for key in wide:
-            data = episode_data[key].astype(np.float64)
-            entry = {
-                "min": data.min(axis=0),
-                "max": data.max(axis=0),
-                "mean": data.mean(axis=0),
-                "std": data.std(axis=0),
-                "count": np.array([len(data)]),
-            }
-            for q, values in zip(quantiles, np.quantile(data, quantiles, axis=0), strict=True):
-                entry[f"q{int(q * 100):02d}"] = values
-            stats[key] = entry
-        return stats
-
-    dataset_writer.compute_episode_stats = compute
-    try:
-        yield
-    finally:
-        dataset_writer.compute_episode_stats = original
+LAYOUTS = ("sensor_files", "rows")
 
 
 @dataclass
@@ -118,6 +72,7 @@ def dataset_features(env: FuseSimEnv, vision_only: bool = False) -> dict[str, di
             "shape": (env.audio.window,),
             "names": None,
             "info": {"sample_rate": env.sample_rate, "window_seconds": 1.0},
+            "stream_hop": env.audio.step,
         }
         features[AUDIO_KEYS["audio_valid"]] = {"dtype": "float32", "shape": (1,), "names": None}
     return features
@@ -169,6 +124,7 @@ def record_dataset(
     keep_failures: bool = False,
     vcodec: str = "h264",
     progress: bool = True,
+    layout: str = "sensor_files",
     **env_kwargs,
 ) -> RecordingSummary:
     """Records `episodes` expert episodes of `task` into a new LeRobotDataset at `root`.
@@ -183,6 +139,8 @@ def record_dataset(
         keep_failures: Also keep episodes the expert failed (default: retry with the next seed).
         vcodec: Camera video codec (LeRobot's `RGBEncoderConfig.vcodec`; "libsvtav1" is its default).
         progress: Show a tqdm progress bar.
+        layout: "sensor_files" (tactile and audio in per-episode files, the fast default) or "rows"
+            (every key a parquet column, the layout of earlier versions).
         **env_kwargs: Further `FuseSimEnv` arguments (resolutions, sample rate, objects, ...).
 
     Returns:
@@ -192,6 +150,8 @@ def record_dataset(
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm import tqdm
 
+    if layout not in LAYOUTS:
+        raise ValueError(f"record_dataset: 'layout' must be one of {LAYOUTS}, found {layout!r}")
     if episodes < 1:
         raise ValueError(f"record_dataset: 'episodes' must be at least 1, found {episodes}")
     root = Path(root)
@@ -204,21 +164,29 @@ def record_dataset(
     # leaves them out, so the simulator always renders every sensor.
     env = FuseSimEnv(task=task, sensors="all", **env_kwargs)
     expert = ScriptedExpert(seed=seed)
+    features = dataset_features(env, vision_only)
+    file_keys = set(default_sensor_keys(features)) if layout == "sensor_files" else set()
+    row_features, file_features = split_features(features, file_keys)
+    for spec in row_features.values():
+        spec.pop("stream_hop", None)
     dataset = LeRobotDataset.create(
         repo_id=repo_id or f"fuse_sim/{task}{'_vision' if vision_only else ''}",
         fps=FPS,
-        features=dataset_features(env, vision_only),
+        features=row_features,
         root=root,
         robot_type="fuse_sim_kinematic_gripper",
         use_videos=True,
         rgb_encoder=RGBEncoderConfig(vcodec=vcodec),
     )
+    sensor_files = None
+    if file_features:
+        SensorFiles.write_meta(root, file_features, FPS)
+        sensor_files = SensorFiles(root)
     language: dict[str, InstructionEntry] = {}
     start = time.perf_counter()
     frames_written = failed = attempt = 0
     bar = tqdm(total=episodes, desc=f"recording fuse_sim/{task}", unit="episode", disable=not progress)
     with contextlib.ExitStack() as stack:
-        stack.enter_context(fast_wide_vector_stats())
         stack.callback(dataset.finalize)
         stack.callback(bar.close)
         recorded = 0
@@ -243,8 +211,13 @@ def record_dataset(
                 failed += 1
                 continue
             for frame in buffer:
-                dataset.add_frame(frame)
+                dataset.add_frame({k: v for k, v in frame.items() if k not in file_keys})
             dataset.save_episode(parallel_encoding=False)
+            if sensor_files is not None:
+                episode_index = dataset.meta.total_episodes - 1
+                sensor_files.write_episode(
+                    episode_index, {key: np.stack([frame[key] for frame in buffer]) for key in file_keys}
+                )
             if not vision_only:
                 merge_entry(language, env.scene.language_entry(), simple)
             frames_written += len(buffer)

@@ -1,0 +1,354 @@
+"""FuSe's sensor files: tactile frames and audio kept out of the parquet rows, one array per episode.
+
+LeRobot 0.6.1 decodes *every column* of every row a sample touches (the frame itself and each row of its
+action chunk), so wide sensor columns in the parquet (PNG tactile frames, an 8000-float audio window)
+make a multisensory sample several times as costly as a vision-only one. This layout keeps those
+features beside the LeRobotDataset instead, as plain NumPy arrays that load by memory map:
+
+- ``meta/fuse_sensors.json`` (format ``fuse-sensors/1``) lists the features (LeRobot feature specs:
+  dtype, shape, names, info) and the file pattern;
+- ``sensors/{key}/chunk-{chunk:03d}/episode_{episode:06d}.npy`` holds one episode of one key:
+  ``(T, *shape)`` (row t is frame t), or ``(1, *shape)`` for a value constant over the episode (the
+  tactile backgrounds), or, for a 1-D feature with a ``stream_hop``, the episode's sample stream of
+  length ``shape[0] + (T - 1) * stream_hop`` from which frame t's trailing window is
+  ``stream[t * hop : t * hop + shape[0]]`` (the audio).
+
+Images are stored as uint8 HWC and come back exactly as LeRobot's loader returns an ``image`` feature
+(float32 CHW in [0, 1]); float features come back as stored. `FuseSensorFilesProcessorStep` (the first
+FuSe step of the preprocessor) adds the keys to a training batch from each sample's episode index and
+timestamp; keys already present (a data set in the row layout, or an environment that supplies them)
+pass through. The parquet rows then hold what a vision-only recording holds plus the microphone bit.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from lerobot.configs import FeatureType, PipelineFeatureType, PolicyFeature
+from lerobot.processor import ProcessorStep, ProcessorStepRegistry, TransitionKey
+from torch import Tensor
+
+SENSORS_META_PATH = "meta/fuse_sensors.json"
+SENSORS_FORMAT = "fuse-sensors/1"
+SENSOR_FILE_PATTERN = "sensors/{key}/chunk-{chunk:03d}/episode_{episode:06d}.npy"
+EPISODES_PER_CHUNK = 1000
+
+
+class SensorFileError(ValueError):
+    """A sensor file is missing, truncated or of the wrong shape."""
+
+
+def is_sensor_files_dataset(root: str | Path | None) -> bool:
+    """Whether the data set at `root` keeps sensors in sensor files (has ``meta/fuse_sensors.json``)."""
+    return root is not None and (Path(root) / SENSORS_META_PATH).is_file()
+
+
+def _to_policy_feature(spec: dict) -> PolicyFeature:
+    shape = tuple(spec["shape"])
+    if spec["dtype"] == "image":
+        return PolicyFeature(type=FeatureType.VISUAL, shape=(shape[2], shape[0], shape[1]))
+    return PolicyFeature(type=FeatureType.STATE, shape=shape)
+
+
+def _image_to_tensor(array: np.ndarray) -> Tensor:
+    """uint8 HWC -> float32 CHW in [0, 1], the same values LeRobot's loader gives an image feature."""
+    return torch.from_numpy(np.array(array)).permute(2, 0, 1).contiguous().float().div(255)
+
+
+class SensorFiles:
+    """Reads (and writes) the sensor files of one data set root.
+
+    Args:
+        root: The LeRobotDataset root.
+    """
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+        meta_path = self.root / SENSORS_META_PATH
+        if not meta_path.is_file():
+            raise FileNotFoundError(
+                f"{meta_path}: no FuSe sensor-file metadata (expected {SENSORS_META_PATH})"
+            )
+        meta = json.loads(meta_path.read_text())
+        if meta.get("format") != SENSORS_FORMAT:
+            raise ValueError(f"{meta_path}: expected format {SENSORS_FORMAT!r}, found {meta.get('format')!r}")
+        self.features: dict[str, dict] = meta["features"]
+        self.pattern: str = meta.get("path", SENSOR_FILE_PATTERN)
+        self.episodes_per_chunk: int = int(meta.get("episodes_per_chunk", EPISODES_PER_CHUNK))
+        self.fps: int = int(meta["fps"])
+        self._lengths: dict[int, int] | None = None
+        self._open = lru_cache(maxsize=512)(self._load)
+
+    @staticmethod
+    def write_meta(root: str | Path, features: dict[str, dict], fps: int) -> Path:
+        """Writes ``meta/fuse_sensors.json`` for `features` (LeRobot feature specs, plus ``stream_hop``)."""
+        path = Path(root) / SENSORS_META_PATH
+        path.parent.mkdir(parents=True, exist_ok=True)
+        clean = {key: {**spec, "shape": list(spec["shape"])} for key, spec in features.items()}
+        meta = {
+            "format": SENSORS_FORMAT,
+            "fps": fps,
+            "path": SENSOR_FILE_PATTERN,
+            "episodes_per_chunk": EPISODES_PER_CHUNK,
+            "features": clean,
+        }
+        path.write_text(json.dumps(meta, indent=2) + "\n")
+        return path
+
+    def policy_features(self) -> dict[str, PolicyFeature]:
+        """The sensor features as LeRobot's `dataset_to_policy_features` would type them."""
+        return {key: _to_policy_feature(spec) for key, spec in self.features.items()}
+
+    def path(self, key: str, episode: int) -> Path:
+        """The file of `key` for `episode`."""
+        chunk = episode // self.episodes_per_chunk
+        return self.root / self.pattern.format(key=key, chunk=chunk, episode=episode)
+
+    def episode_length(self, episode: int) -> int:
+        """Frames of `episode`, from LeRobot's episode metadata."""
+        if self._lengths is None:
+            import pyarrow.parquet as pq
+
+            lengths: dict[int, int] = {}
+            for file in sorted((self.root / "meta" / "episodes").glob("*/*.parquet")):
+                table = pq.read_table(file, columns=["episode_index", "length"]).to_pydict()
+                lengths.update(zip(table["episode_index"], table["length"], strict=True))
+            self._lengths = lengths
+        if episode not in self._lengths:
+            raise SensorFileError(f"{self.root}: episode {episode} is not in meta/episodes")
+        return self._lengths[episode]
+
+    def expected_rows(self, key: str, episode: int) -> int:
+        """Leading size of a complete per-frame (or stream) file of `key` for `episode`."""
+        spec, length = self.features[key], self.episode_length(episode)
+        hop = spec.get("stream_hop")
+        return spec["shape"][0] + (length - 1) * hop if hop else length
+
+    def _load(self, key: str, episode: int) -> np.ndarray:
+        path = self.path(key, episode)
+        if not path.is_file():
+            raise SensorFileError(f"{path}: sensor file of '{key}' for episode {episode} is missing")
+        try:
+            array = np.load(path, mmap_mode="r")
+        except (ValueError, OSError) as error:
+            raise SensorFileError(
+                f"{path}: sensor file of '{key}' for episode {episode} is unreadable or truncated ({error})"
+            ) from error
+        spec = self.features[key]
+        shape = tuple(spec["shape"])
+        rows = self.expected_rows(key, episode)
+        if spec.get("stream_hop") and array.ndim == 1:
+            if len(array) != rows:
+                raise SensorFileError(
+                    f"{path}: '{key}' stream of episode {episode} should hold {rows} samples "
+                    f"({self.episode_length(episode)} frames), found {len(array)}"
+                )
+        elif array.shape[1:] != shape or len(array) not in (1, self.episode_length(episode)):
+            raise SensorFileError(
+                f"{path}: '{key}' of episode {episode} should have shape "
+                f"({self.episode_length(episode)} or 1, {', '.join(map(str, shape))}), found {array.shape}"
+            )
+        return array
+
+    def frame_array(self, key: str, episode: int, frame: int) -> np.ndarray:
+        """The stored value of `key` at `frame` of `episode` (uint8 HWC for images)."""
+        array = self._open(key, episode)
+        hop = self.features[key].get("stream_hop")
+        if hop and array.ndim == 1:
+            start = frame * hop
+            return array[start : start + self.features[key]["shape"][0]]
+        return array[0 if len(array) == 1 else frame]
+
+    def frame_tensor(self, key: str, episode: int, frame: int) -> Tensor:
+        """The value of `key` at `frame` as LeRobot's loader would give it (float32 CHW for images)."""
+        array = self.frame_array(key, episode, frame)
+        if self.features[key]["dtype"] == "image":
+            return _image_to_tensor(array)
+        return torch.from_numpy(np.array(array))
+
+    def frame(self, episode: int, frame: int, keys: list[str] | None = None) -> dict[str, Tensor]:
+        """Every sensor key (or `keys`) at `frame` of `episode`."""
+        return {key: self.frame_tensor(key, episode, frame) for key in keys or self.features}
+
+    def write_episode(self, episode: int, values: dict[str, np.ndarray]) -> None:
+        """Writes one episode's files from per-frame arrays (``(T, *shape)`` for every key).
+
+        A key whose frames are all equal is stored as one row; a 1-D key with a ``stream_hop`` whose
+        consecutive windows overlap exactly is stored as its stream (otherwise per frame).
+        """
+        for key, frames in values.items():
+            spec = self.features[key]
+            frames = np.asarray(frames, dtype=np.uint8 if spec["dtype"] == "image" else spec["dtype"])
+            if frames.shape[1:] != tuple(spec["shape"]):
+                raise SensorFileError(
+                    f"'{key}' of episode {episode}: expected frames of shape {tuple(spec['shape'])}, "
+                    f"found {frames.shape[1:]}"
+                )
+            stored = _compact(frames, spec.get("stream_hop"))
+            path = self.path(key, episode)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            np.save(path, stored)
+
+
+def _compact(frames: np.ndarray, hop: int | None) -> np.ndarray:
+    """The smallest exact form of an episode's frames: one row, a stream, or the frames themselves."""
+    if len(frames) > 1 and (frames == frames[:1]).all():
+        return frames[:1]
+    if hop and frames.ndim == 2 and 0 < hop <= frames.shape[1]:
+        window = frames.shape[1]
+        if len(frames) == 1 or (frames[1:, : window - hop] == frames[:-1, hop:]).all():
+            return np.concatenate([frames[0], frames[1:, window - hop :].reshape(-1)])
+    return frames
+
+
+@ProcessorStepRegistry.register(name="fuse_sensor_files_processor")
+@dataclass
+class FuseSensorFilesProcessorStep(ProcessorStep):
+    """Adds the sensor-file keys of a training batch from each sample's episode index and timestamp.
+
+    Runs before FuSe's tactile and audio steps. A key already in the observation (a data set in the row
+    layout; an environment that supplies the audio window and tactile frames) passes through, as does
+    a transition without ``episode_index`` and ``timestamp`` (acting). Adds nothing when `root` is None
+    or has no sensor files.
+
+    Attributes:
+        root: Root of the training data set (None at inference).
+    """
+
+    root: str | None = None
+    _files: SensorFiles | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if is_sensor_files_dataset(self.root):
+            self._files = SensorFiles(self.root)
+
+    def __call__(self, transition: dict) -> dict:
+        complementary = transition.get(TransitionKey.COMPLEMENTARY_DATA) or {}
+        observation = transition.get(TransitionKey.OBSERVATION)
+        if self._files is None or observation is None:
+            return transition
+        missing = [key for key in self._files.features if key not in observation]
+        episodes, timestamps = complementary.get("episode_index"), complementary.get("timestamp")
+        if not missing or episodes is None or timestamps is None:
+            return transition
+        episodes = torch.as_tensor(episodes).reshape(-1).tolist()
+        frames = torch.round(torch.as_tensor(timestamps).reshape(-1) * self._files.fps).long().tolist()
+        observation = dict(observation)
+        for key in missing:
+            observation[key] = torch.stack(
+                [self._files.frame_tensor(key, e, f) for e, f in zip(episodes, frames, strict=True)]
+            )
+        return {**transition, TransitionKey.OBSERVATION: observation}
+
+    def get_config(self) -> dict[str, Any]:
+        return {"root": self.root}
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        if self._files is None:
+            return features
+        observation = {**features.get(PipelineFeatureType.OBSERVATION, {}), **self._files.policy_features()}
+        return {**features, PipelineFeatureType.OBSERVATION: observation}
+
+
+def load_frame(dataset, index: int) -> dict:
+    """``dataset[index]`` with the sensor-file keys added (unchanged for a data set in the row layout)."""
+    item = dataset[index]
+    if is_sensor_files_dataset(dataset.root):
+        files = SensorFiles(dataset.root)
+        frame = round(float(item["timestamp"]) * files.fps)
+        item.update(files.frame(int(item["episode_index"]), frame))
+    return item
+
+
+def split_features(features: dict[str, dict], sensor_keys: set[str]) -> tuple[dict, dict]:
+    """(parquet features, sensor-file features) of a LeRobot feature spec; `sensor_keys` go to files."""
+    rows = {k: v for k, v in features.items() if k not in sensor_keys}
+    files = {k: v for k, v in features.items() if k in sensor_keys}
+    return rows, files
+
+
+def convert_to_sensor_files(
+    source: str | Path, output: str | Path, keys: list[str] | None = None, repo_id: str | None = None
+) -> Path:
+    """Converts a data set in the row layout (sensors as parquet columns) to the sensor-file layout.
+
+    Cameras, parquet rows of the other keys, statistics and episode metadata are copied by LeRobot's own
+    `remove_feature`; the removed columns are written as sensor files, `meta/fuse_language.json` is
+    copied.
+
+    Args:
+        source: Root of the row-layout data set.
+        output: Root of the new data set (must not exist).
+        keys: Keys to move to files; default every tactile and audio feature except ``audio.valid``.
+        repo_id: Repo id of the new data set (default: the source's).
+
+    Returns:
+        The output root.
+    """
+    import pyarrow.parquet as pq
+    from lerobot.datasets.dataset_tools import remove_feature
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_fuse.language import LANGUAGE_TABLE_PATH
+
+    source, output = Path(source), Path(output)
+    if is_sensor_files_dataset(source):
+        raise ValueError(f"{source}: already in the sensor-file layout ({SENSORS_META_PATH} exists)")
+    dataset = LeRobotDataset(repo_id or "local/fuse_rows", root=source)
+    keys = keys if keys is not None else default_sensor_keys(dataset.meta.features)
+    unknown = [k for k in keys if k not in dataset.meta.features]
+    if unknown:
+        raise KeyError(f"convert_to_sensor_files: {unknown} are not features of {source}")
+    converted = remove_feature(dataset, keys, output_dir=output, repo_id=repo_id or dataset.repo_id)
+    specs = {key: dict(dataset.meta.features[key]) for key in keys}
+    for spec in specs.values():
+        spec.pop("fps", None)
+        window_seconds = (spec.get("info") or {}).get("window_seconds")
+        if len(spec["shape"]) == 1 and window_seconds:
+            spec["stream_hop"] = int(spec["shape"][0] / (window_seconds * dataset.meta.fps))
+    SensorFiles.write_meta(output, specs, dataset.meta.fps)
+    files = SensorFiles(output)
+    for data_file in sorted((source / "data").glob("*/*.parquet")):
+        table = pq.read_table(data_file, columns=["episode_index", "frame_index", *keys]).to_pandas()
+        for episode, rows in table.groupby("episode_index", sort=True):
+            rows = rows.sort_values("frame_index")
+            values = {}
+            for key in keys:
+                if specs[key]["dtype"] == "image":
+                    values[key] = np.stack([_decode_image(cell) for cell in rows[key]])
+                else:
+                    values[key] = np.stack([np.asarray(v) for v in rows[key]])
+            files.write_episode(int(episode), values)
+    if (source / LANGUAGE_TABLE_PATH).is_file():
+        shutil.copy2(source / LANGUAGE_TABLE_PATH, output / LANGUAGE_TABLE_PATH)
+    del converted  # written by LeRobot; the sensor files complete it
+    return output
+
+
+def default_sensor_keys(features: dict[str, dict]) -> list[str]:
+    """The features the sensor-file layout moves out of the rows: tactile frames, audio waveform/mel."""
+    return [
+        key
+        for key in features
+        if key.startswith("observation.tactile.")
+        or (key.startswith("observation.audio.") and key != "observation.audio.valid")
+    ]
+
+
+def _decode_image(cell: dict) -> np.ndarray:
+    import io
+
+    from PIL import Image
+
+    if cell.get("bytes") is None:
+        raise SensorFileError(f"image cell without bytes (path {cell.get('path')!r})")
+    return np.asarray(Image.open(io.BytesIO(cell["bytes"])).convert("RGB"))
