@@ -24,6 +24,7 @@ from lerobot_fuse.language import (
     rephrase,
     template_commands,
 )
+from lerobot_fuse.sensor_files import SensorFiles, load_frame
 from lerobot_fuse.tiny_backbone import cpu_policy_flags
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
@@ -130,8 +131,11 @@ def test_every_episode_and_value_arrives(standard, converted):
     assert [e["split"] for e in state["episodes"]] == ["train"] * 3 + ["val"] * 2
     assert set(dataset.meta.video_keys) == {"observation.images.primary", "observation.images.wrist"}
     tactile = "observation.tactile.left"
-    assert dataset.meta.features[tactile]["dtype"] == "image"
-    assert "observation.audio.waveform" not in dataset.meta.features  # the build has no raw microphone
+    # Tactile frames and the spectrogram are written as sensor files beside the parquet rows.
+    sensors = SensorFiles(converted).features
+    assert tactile not in dataset.meta.features and sensors[tactile]["dtype"] == "image"
+    assert "observation.audio.mel" in sensors
+    assert "observation.audio.waveform" not in sensors  # the build has no raw microphone
     index = reference_index(reference)
     total_frames = 0
     all_actions = []
@@ -143,7 +147,7 @@ def test_every_episode_and_value_arrives(standard, converted):
         assert meta["length"] == steps
         total_frames += steps
         for t in range(steps):
-            item = dataset[int(meta["dataset_from_index"]) + t]
+            item = load_frame(dataset, int(meta["dataset_from_index"]) + t)
             assert item["episode_index"].item() == entry["episode_index"]
             for key, source in [
                 ("observation.tactile.left", "digit_0"),
@@ -225,9 +229,13 @@ def test_full_build_with_renamed_keys_mic_imu_and_source_language(full, tmp_path
     assert "source features NOT converted (no mapping entry): steps/observation/thermal" in summary
     assert "wrist (steps/observation/image_1)" in summary
     dataset = LeRobotDataset(REPO, root=out)
-    features = dataset.meta.features
+    sensors = SensorFiles(out)
+    features = {**dataset.meta.features, **sensors.features}
     assert "observation.images.wrist" not in features
-    assert features["observation.audio.waveform"]["shape"] == (1000,)
+    # The trailing windows are written as the episode's 200-sample-per-step stream.
+    assert features["observation.audio.waveform"]["stream_hop"] == 200
+    assert np.load(sensors.path("observation.audio.waveform", 0)).ndim == 1
+    assert tuple(features["observation.audio.waveform"]["shape"]) == (1000,)
     assert features["observation.audio.waveform"]["info"]["sample_rate"] == 1000.0
     assert features["observation.imu"]["shape"] == (9,)
     index = reference_index(reference)
@@ -236,7 +244,7 @@ def test_full_build_with_renamed_keys_mic_imu_and_source_language(full, tmp_path
         start = int(dataset.meta.episodes[entry["episode_index"]]["dataset_from_index"])
         mic = reference[f"{prefix}/steps/observation/mic"]
         for t in range(entry["frames"]):
-            item = dataset[start + t]
+            item = load_frame(dataset, start + t)
             # The trailing 1 s window (1000 samples) of the per-step 200-sample chunks, zero-padded in front.
             history = mic[: t + 1].reshape(-1)[-1000:]
             expected = np.concatenate([np.zeros(1000 - len(history), np.float32), history])
@@ -390,7 +398,7 @@ def test_interrupted_then_resumed_equals_uninterrupted(standard, attributes_file
     assert strip(state_of(converted)) == strip(state_of(out))
     assert len(a) == len(b) == 19
     for i in range(len(a)):
-        x, y = a[i], b[i]
+        x, y = load_frame(a, i), load_frame(b, i)
         np.testing.assert_array_equal(
             x["observation.tactile.left"].numpy(), y["observation.tactile.left"].numpy()
         )
@@ -400,7 +408,7 @@ def test_interrupted_then_resumed_equals_uninterrupted(standard, attributes_file
             np.abs(x["observation.images.primary"].numpy() - y["observation.images.primary"].numpy()).max()
             <= 1 / 255
         )
-    for key in ("action", "observation.state", "observation.tactile.left"):
+    for key in ("action", "observation.state", "observation.images.primary"):
         np.testing.assert_allclose(a.meta.stats[key]["mean"], b.meta.stats[key]["mean"], rtol=1e-6)
 
 

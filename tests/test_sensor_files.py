@@ -82,8 +82,11 @@ def test_every_key_and_frame_equals_the_row_layout_including_episode_edges(recor
     assert padded == 2 * 3  # the last 3 frames of each episode pad the action chunk
 
 
-def test_row_layout_data_set_converts_with_one_call(dataset_root, tmp_path):
-    out = convert_to_sensor_files(dataset_root, tmp_path / "converted", repo_id="local/fuse_tiny")
+def test_row_layout_data_set_converts_with_one_command(dataset_root, tmp_path):
+    from lerobot_fuse.cli import main
+
+    out = tmp_path / "converted"
+    assert main(["convert-layout", str(dataset_root), str(out), "--repo-id", "local/fuse_tiny"]) == 0
     old, new = (
         LeRobotDataset("local/fuse_tiny", root=dataset_root),
         LeRobotDataset("local/fuse_tiny", root=out),

@@ -16,6 +16,7 @@ import sys
 SUBCOMMAND_MODULES = (
     "lerobot_fuse.tiny_backbone",
     "lerobot_fuse.describe",
+    "lerobot_fuse.sensor_files",
     "lerobot_fuse.convert.cli",
     "lerobot_fuse.sim.cli",
     "lerobot_fuse.recipes.cli",

@@ -335,11 +335,14 @@ def convert_to_sensor_files(
 
 
 def default_sensor_keys(features: dict[str, dict]) -> list[str]:
-    """The features the sensor-file layout moves out of the rows: tactile frames, audio waveform/mel."""
+    """The features the sensor-file layout moves out of the rows: tactile frames, audio waveform/mel.
+
+    Tactile features stored as video stay videos (LeRobot decodes them); the microphone bit stays a row.
+    """
     return [
         key
-        for key in features
-        if key.startswith("observation.tactile.")
+        for key, spec in features.items()
+        if (key.startswith("observation.tactile.") and spec["dtype"] != "video")
         or (key.startswith("observation.audio.") and key != "observation.audio.valid")
     ]
 
@@ -352,3 +355,22 @@ def _decode_image(cell: dict) -> np.ndarray:
     if cell.get("bytes") is None:
         raise SensorFileError(f"image cell without bytes (path {cell.get('path')!r})")
     return np.asarray(Image.open(io.BytesIO(cell["bytes"])).convert("RGB"))
+
+
+def _run_convert(args) -> int:
+    import logging
+
+    out = convert_to_sensor_files(args.source, args.out, repo_id=args.repo_id)
+    logging.info("wrote the sensor-file layout of %s to %s", args.source, out)
+    return 0
+
+
+def add_parser(subparsers) -> None:
+    """`lerobot-fuse convert-layout SRC OUT`: a row-layout data set to the sensor-file layout."""
+    parser = subparsers.add_parser(
+        "convert-layout", help="convert a data set with tactile/audio parquet columns to FuSe sensor files"
+    )
+    parser.add_argument("source", type=Path, help="root of the data set in the row layout")
+    parser.add_argument("out", type=Path, help="root of the new data set (must not exist)")
+    parser.add_argument("--repo-id", default=None, help="repo id of the new data set (default: the source's)")
+    parser.set_defaults(func=_run_convert)

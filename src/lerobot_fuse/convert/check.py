@@ -59,6 +59,8 @@ def check_conversion(
     """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    from lerobot_fuse.sensor_files import load_frame
+
     from .widowx import _episode_frames
 
     root = Path(root)
@@ -136,7 +138,7 @@ def check_conversion(
         expected_frames = _episode_frames(plan, decode_episode(payload, build.specs, plan.wanted()))
         start = int(dataset.meta.episodes[entry["episode_index"]]["dataset_from_index"])
         for t, expected in enumerate(expected_frames):
-            item = dataset[start + t]
+            item = load_frame(dataset, start + t)
             where = f"episode {entry['episode_index']} ({entry['source']}) frame {t}"
             for key, value in expected.items():
                 if key == "task":

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_fuse.language import LANGUAGE_TABLE_PATH, LanguageTable
+from lerobot_fuse.sensor_files import SensorFiles, default_sensor_keys, split_features
 
 from . import state as state_mod
 from .language_table import LanguageTableBuilder, load_attributes
@@ -241,19 +242,33 @@ def convert_widowx(options: ConvertOptions) -> ConvertResult:
 
     writer_kwargs = {"image_writer_threads": options.image_writer_threads}
     dataset = None
+    # Tactile frames and audio go to sensor files beside the parquet rows (lerobot_fuse.sensor_files).
+    file_keys = set(default_sensor_keys(plan.features()))
+    row_features, file_features = split_features(plan.features(), file_keys)
+    for spec in file_features.values():
+        rate = (spec.get("info") or {}).get("sample_rate")
+        if len(spec["shape"]) == 1 and rate and float(rate) % plan.fps == 0:
+            spec["stream_hop"] = int(float(rate)) // plan.fps  # stored as a stream when windows overlap
+    sensor_files: SensorFiles | None = None
 
     def open_dataset():
+        nonlocal sensor_files
         if state["commit"] is None:
-            return LeRobotDataset.create(
+            created = LeRobotDataset.create(
                 options.repo_id,
                 fps=plan.fps,
-                features=plan.features(),
+                features=row_features,
                 root=root,
                 robot_type=plan.robot_type,
                 use_videos=True,
                 **writer_kwargs,
             )
-        return LeRobotDataset.resume(options.repo_id, root=root, **writer_kwargs)
+            if file_features:
+                SensorFiles.write_meta(root, file_features, plan.fps)
+        else:
+            created = LeRobotDataset.resume(options.repo_id, root=root, **writer_kwargs)
+        sensor_files = SensorFiles(root) if file_features else None
+        return created
 
     def do_commit() -> None:
         nonlocal dataset
@@ -402,11 +417,16 @@ def convert_widowx(options: ConvertOptions) -> ConvertResult:
             if dataset is None:
                 dataset = open_dataset()
             begin = time.perf_counter()
-            for frame in _episode_frames(plan, decoded):
-                dataset.add_frame(frame)
+            frames = _episode_frames(plan, decoded)
+            for frame in frames:
+                dataset.add_frame({k: v for k, v in frame.items() if k not in file_keys})
             timings.frames += time.perf_counter() - begin
             begin = time.perf_counter()
             dataset.save_episode(parallel_encoding=options.parallel_encoding)
+            if sensor_files is not None:
+                sensor_files.write_episode(
+                    dataset.meta.total_episodes - 1, {k: np.stack([f[k] for f in frames]) for k in file_keys}
+                )
             timings.save += time.perf_counter() - begin
             for instruction, commands, rephrasings in _episode_language(plan, decoded):
                 language.add(instruction, commands, rephrasings)
