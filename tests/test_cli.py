@@ -33,6 +33,7 @@ def test_every_subcommand_is_registered():
     assert set(subparsers.choices) == {
         "make-tiny-backbone",
         "describe",
+        "convert-layout",
         "convert",
         "check",
         "sim",
