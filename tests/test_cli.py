@@ -33,6 +33,8 @@ def test_every_subcommand_is_registered():
     assert set(subparsers.choices) == {
         "make-tiny-backbone",
         "describe",
+        "input-probe",
+        "convert-layout",
         "convert",
         "check",
         "sim",

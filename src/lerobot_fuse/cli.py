@@ -17,6 +17,7 @@ SUBCOMMAND_MODULES = (
     "lerobot_fuse.tiny_backbone",
     "lerobot_fuse.describe",
     "lerobot_fuse.input_probe",
+    "lerobot_fuse.sensor_files",
     "lerobot_fuse.convert.cli",
     "lerobot_fuse.sim.cli",
     "lerobot_fuse.recipes.cli",

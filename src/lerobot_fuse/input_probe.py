@@ -97,6 +97,8 @@ def probe_inputs(
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
+    from lerobot_fuse.sensor_files import load_frame
+
     config = PreTrainedConfig.from_pretrained(policy_path)
     config.device = device
     policy = get_policy_class(config.type).from_pretrained(policy_path, config=config)
@@ -113,7 +115,7 @@ def probe_inputs(
     )
     rng = random.Random(seed)
     indices = rng.sample(range(len(dataset)), min(num_frames, len(dataset)))
-    items = [dataset[i] for i in indices]
+    items = [load_frame(dataset, i) for i in indices]  # with the sensor files, if any
     raw = torch.utils.data.default_collate(items)
     permutation = derangement(len(indices), [int(i["episode_index"]) for i in items], seed)
 
