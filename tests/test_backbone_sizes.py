@@ -1,0 +1,66 @@
+"""What `make-tiny-backbone` promises per size, and the VLM grounding pretraining that goes with it."""
+
+import numpy as np
+import pytest
+import torch
+from lerobot.configs import PreTrainedConfig
+from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
+from safetensors.torch import load_file
+
+from lerobot_fuse.tiny_backbone import VLM_SUBDIR, make_tiny_backbone
+from lerobot_fuse.vlm_grounding import TABLE_HALF, grounding_examples, pretrain_grounding
+
+
+def _load(directory, **overrides) -> SmolVLAPolicy:
+    config = PreTrainedConfig.from_pretrained(directory)
+    config.vlm_model_name = str((directory / VLM_SUBDIR).resolve())
+    for key, value in overrides.items():
+        setattr(config, key, value)
+    return SmolVLAPolicy.from_pretrained(directory, config=config)
+
+
+@pytest.fixture(scope="module")
+def cpu_backbone(tmp_path_factory):
+    return make_tiny_backbone(tmp_path_factory.mktemp("cpu_backbone"), size="cpu")
+
+
+@pytest.mark.parametrize(("size", "tokens", "low", "high"), [("tiny", 4, 0.2e6, 0.8e6), ("cpu", 64, 1.0e6, 2.0e6)])
+def test_size_gives_its_image_tokens_per_camera_and_parameter_count(size, tokens, low, high, tmp_path):
+    directory = make_tiny_backbone(tmp_path / size, size=size)
+    policy = _load(directory)
+    image = torch.rand(1, 3, 64, 64) * 2 - 1
+    assert policy.model.vlm_with_expert.embed_image(image).shape[1] == tokens
+    assert low < sum(p.numel() for p in policy.parameters()) < high
+
+
+def test_grounding_examples_name_a_visible_target_and_its_position():
+    examples = grounding_examples(np.random.default_rng(0), 12)
+    assert examples["observation.images.primary"].shape == (12, 64, 64, 3)
+    assert examples["observation.images.wrist"].dtype == np.uint8
+    assert all(t.startswith(("Grab the", "Push the")) for t in examples["task"])
+    # Targets lie on the table, in half-widths; the scenes differ.
+    assert np.all(np.abs(examples["target"]) <= 1.0)
+    assert len({tuple(t) for t in examples["target"].round(3)}) == 12
+    assert TABLE_HALF == 0.25
+
+
+def test_grounding_pretraining_changes_the_vlm_and_smolvla_loads_it(cpu_backbone, tmp_path):
+    import shutil
+
+    directory = tmp_path / "grounded"
+    shutil.copytree(cpu_backbone, directory)
+    before = load_file(directory / VLM_SUBDIR / "model.safetensors")
+    result = pretrain_grounding(directory, steps=3, batch_size=4, eval_examples=8, progress=False)
+    after = load_file(directory / VLM_SUBDIR / "model.safetensors")
+    assert set(result) == {"error_before_m", "error_after_m", "chance_error_m", "seconds"}
+    changed = [k for k in before if not torch.equal(before[k], after[k])]
+    assert changed, "grounding pretraining did not change the VLM"
+    # SmolVLA's own loader (load_vlm_weights) reads the grounded VLM, tensor for tensor...
+    loaded = _load(directory, load_vlm_weights=True).model.vlm_with_expert.vlm.state_dict()
+    key = next(k for k in changed if "vision" in k or "text" in k)
+    name = next(n for n in loaded if n.endswith(key.split("model.", 1)[-1]))
+    assert torch.equal(loaded[name], after[key])
+    # ...and the backbone checkpoint itself was rewritten with it.
+    policy = _load(directory)
+    checkpoint = policy.model.vlm_with_expert.vlm.state_dict()
+    assert torch.equal(checkpoint[name], after[key])
