@@ -34,6 +34,14 @@ def dataset_root(tmp_path_factory) -> Path:
     return write_tiny_dataset(tmp_path_factory.mktemp("data") / "fuse_tiny")
 
 
+@pytest.fixture(scope="session")
+def standard(tmp_path_factory):
+    """A small TFDS `digit_dataset` build (the converter's input) and its TFDS-decoded reference."""
+    from convert_fixtures import make_build
+
+    return make_build(tmp_path_factory.mktemp("tfds_standard"), "standard")
+
+
 @pytest.fixture
 def make_policy(backbone_dir):
     """Builds a tiny FusePolicy (and its processors) with config overrides."""

@@ -40,11 +40,6 @@ REPO = "test/fuse_widowx"
 
 
 @pytest.fixture(scope="session")
-def standard(tmp_path_factory):
-    return make_build(tmp_path_factory.mktemp("tfds_standard"), "standard")
-
-
-@pytest.fixture(scope="session")
 def full(tmp_path_factory):
     return make_build(tmp_path_factory.mktemp("tfds_full"), "full")
 

@@ -10,7 +10,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from lerobot_fuse import resources
+
 from .tfds_build import FeatureSpec, TfdsBuild
+
+DEFAULT_MAPPING = "widowx"
 
 ENTRY_TYPES = ("camera", "tactile", "float", "waveform")
 STORAGES = ("image", "video")
@@ -21,8 +25,8 @@ class MappingError(ValueError):
 
 
 def default_config_dir() -> Path:
-    """The repository's `configs/convert` directory (the package is installed from the repository)."""
-    return Path(__file__).resolve().parents[3] / "configs" / "convert"
+    """The shipped `configs/convert` folder (package data of `lerobot_fuse.configs.convert`)."""
+    return resources.config_dir("convert")
 
 
 def load_mapping(mapping_file: str | Path | None = None, overrides: list[str] | None = None) -> dict:
@@ -40,16 +44,18 @@ def load_mapping(mapping_file: str | Path | None = None, overrides: list[str] | 
     Raises:
         MappingError: When the file does not exist or an override does not apply.
     """
-    from hydra import compose, initialize_config_dir
+    from hydra import compose
     from hydra.errors import HydraException
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
-    path = Path(mapping_file) if mapping_file else default_config_dir() / "widowx.yaml"
+    path = Path(mapping_file) if mapping_file else default_config_dir() / f"{DEFAULT_MAPPING}.yaml"
     if not path.is_file():
         raise MappingError(f"mapping file {path} does not exist")
+    # The default mapping is searched as pkg://lerobot_fuse.configs.convert, a user's file in its folder.
+    folder = path.resolve().parent if mapping_file else None
     try:
-        with initialize_config_dir(config_dir=str(path.resolve().parent), version_base=None):
+        with resources.hydra_context(folder, group="convert", version_base=None):
             config = compose(config_name=path.stem, overrides=list(overrides or []))
     except (HydraException, OmegaConfBaseException) as err:
         raise MappingError(f"mapping {path} with overrides {list(overrides or [])}: {err}") from err

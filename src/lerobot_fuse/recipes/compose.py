@@ -27,6 +27,8 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from lerobot_fuse import resources
+
 RECIPE_KEY = "recipe"
 CONFIG_DIR_ENV = "LEROBOT_FUSE_CONFIGS"
 PRIMARY_CONFIG = "train"
@@ -36,11 +38,15 @@ class RecipeError(ValueError):
     """A recipe or an override does not describe a valid LeRobot training run."""
 
 
+def _user_config_dir(config_dir: str | Path | None) -> Path | None:
+    """The user's recipes folder (the argument, else `$LEROBOT_FUSE_CONFIGS`); None: the shipped one."""
+    chosen = config_dir or os.environ.get(CONFIG_DIR_ENV)
+    return Path(chosen).resolve() if chosen else None
+
+
 def default_config_dir() -> Path:
-    """The recipes folder: `$LEROBOT_FUSE_CONFIGS`, else `configs/` of this source checkout."""
-    if os.environ.get(CONFIG_DIR_ENV):
-        return Path(os.environ[CONFIG_DIR_ENV]).resolve()
-    return Path(__file__).resolve().parents[3] / "configs"
+    """The recipes folder: `$LEROBOT_FUSE_CONFIGS`, else the configs shipped with the package."""
+    return _user_config_dir(None) or resources.config_dir()
 
 
 def config_groups(config_dir: str | Path | None = None) -> dict[str, list[str]]:
@@ -65,17 +71,6 @@ def _override_key(override: str) -> tuple[str, str, str]:
     if not sep and prefix != "~":
         raise RecipeError(f"override {override!r}: expected key=value (Hydra syntax, e.g. policy.beta=0)")
     return prefix, key.strip(), value
-
-
-@contextlib.contextmanager
-def _hydra(config_dir: Path) -> Iterator[None]:
-    from hydra import initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):
-        yield
-    GlobalHydra.instance().clear()
 
 
 def _exists(cfg: Any, key: str) -> bool:
@@ -111,10 +106,11 @@ def compose_recipe(overrides: Sequence[str] = (), config_dir: str | Path | None 
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
-    config_dir = Path(config_dir or default_config_dir()).resolve()
-    if not (config_dir / f"{PRIMARY_CONFIG}.yaml").is_file():
-        raise RecipeError(f"recipes folder {config_dir} has no {PRIMARY_CONFIG}.yaml (set ${CONFIG_DIR_ENV})")
-    groups = config_groups(config_dir)
+    user_dir = _user_config_dir(config_dir)
+    folder = user_dir or resources.config_dir()
+    if not (folder / f"{PRIMARY_CONFIG}.yaml").is_file():
+        raise RecipeError(f"recipes folder {folder} has no {PRIMARY_CONFIG}.yaml (set ${CONFIG_DIR_ENV})")
+    groups = config_groups(folder)
     group_overrides, value_overrides = [], []
     for override in overrides:
         prefix, key, value = _override_key(override)
@@ -130,7 +126,8 @@ def compose_recipe(overrides: Sequence[str] = (), config_dir: str | Path | None 
         else:
             value_overrides.append((override, prefix, key, value))
     try:
-        with _hydra(config_dir):
+        # The shipped recipes are searched as pkg://lerobot_fuse.configs, a user's folder as file://.
+        with resources.hydra_context(user_dir):
             base = compose(config_name=PRIMARY_CONFIG, overrides=group_overrides)
             final = list(group_overrides)
             for override, prefix, key, value in value_overrides:
@@ -294,10 +291,17 @@ def _register_plugins() -> None:
 
 
 @contextlib.contextmanager
-def as_lerobot_train_argv(args: Sequence[str]) -> Iterator[None]:
-    """Makes `sys.argv` what `lerobot-train` would see (LeRobot reads ``--policy.path`` from it)."""
+def as_lerobot_train_argv(args: Sequence[str], program: str = "lerobot-train") -> Iterator[None]:
+    """Makes `sys.argv` what `program` would see, for the LeRobot code that reads it.
+
+    No public route exists in LeRobot 0.6.1: `TrainPipelineConfig.validate()` (called first by
+    `train()`) and `EvalPipelineConfig.__post_init__` recover ``--policy.path``, ``--config_path`` and
+    ``--output_dir`` with `lerobot.configs.parser.get_path_arg` / `parse_arg`, which read `sys.argv`
+    and take no arguments from their callers there. Decoding itself (`decode_train_config`) does not
+    need this. Used only around those calls and restored afterwards.
+    """
     saved = sys.argv
-    sys.argv = ["lerobot-train", *args]
+    sys.argv = [program, *args]
     try:
         yield
     finally:
@@ -340,8 +344,7 @@ def load_recipe(overrides: Sequence[str] = (), config_dir: str | Path | None = N
         (config, args): the decoded config and the `lerobot-train` arguments it came from.
     """
     args = recipe_args(overrides, config_dir)
-    with as_lerobot_train_argv(args):
-        return decode_train_config(args), args
+    return decode_train_config(args), args
 
 
 def train_recipe(overrides: Sequence[str] = (), config_dir: str | Path | None = None) -> None:

@@ -99,7 +99,8 @@ def run_eval(
 
     log_command(commands_file, "lerobot-eval", args)
     saved_argv = list(args)
-    with as_lerobot_train_argv(saved_argv):
+    # EvalPipelineConfig.__post_init__ reads --policy.path from sys.argv (see as_lerobot_train_argv).
+    with as_lerobot_train_argv(saved_argv, program="lerobot-eval"):
         cli_args = parser.filter_path_args(EvalPipelineConfig.__get_path_fields__(), saved_argv)
         cfg = draccus.parse(config_class=EvalPipelineConfig, args=cli_args)
     set_seed(cfg.seed)
