@@ -11,6 +11,9 @@ since a process's peak cannot be reset.
 Usage:
     .venv/bin/python benchmarks/bench_policy.py --sizes tiny base --encoders small paper --batch 2 --reps 3
 
+`--input-checks` times FuSe's preprocessor + select_action on a raw observation with and without its
+input checks (`lerobot_fuse.policy.input_checks`) instead.
+
 `--encoders small` uses the test suite's tiny tactile/audio encoders; `paper` the paper's ViT-S/16 at 224
 and ResNet-26 at 128x128 with 16 audio tokens and 24 readouts.
 """
@@ -242,6 +245,53 @@ def run(size: str, encoders: str, batch_size: int, reps: int, device: str, workd
     return rows
 
 
+def check_cost(size: str, encoders: str, batch_size: int, reps: int, device: str, workdir: Path) -> list[str]:
+    """FuSe's preprocessor + select_action on a raw observation, with and without the input checks.
+
+    The two pipelines differ only by `FuseInputCheckProcessorStep`; they are timed interleaved, in eval
+    mode without autograd, on the same raw observation (no action: an acting transition).
+    """
+    import dataclasses
+
+    from lerobot.processor import TransitionKey
+
+    from lerobot_fuse.policy.input_checks import FuseInputCheckProcessorStep
+    from lerobot_fuse.tiny_backbone import make_tiny_backbone
+
+    backbone = workdir / f"backbone_{size}"
+    if not (backbone / "config.json").exists():
+        make_tiny_backbone(backbone, size=size)
+    policy, checked = build("fuse", backbone, encoders, device)
+    unchecked = dataclasses.replace(
+        checked, steps=[s for s in checked.steps if not isinstance(s, FuseInputCheckProcessorStep)]
+    )
+    assert len(unchecked.steps) == len(checked.steps) - 1
+    side = policy.model.backbone.smolvla_config.resize_imgs_with_padding[0]
+    raw = {k: v for k, v in make_batch(batch_size, side).items() if not k.startswith("action")}
+    pipelines = {"without checks": unchecked, "with checks": checked}
+    times = {name: [] for name in pipelines}
+    check_step = next(s for s in checked.steps if isinstance(s, FuseInputCheckProcessorStep))
+    step_times = []
+    for rep in range(reps + 1):
+        for name in list(pipelines) if rep % 2 else list(pipelines)[::-1]:
+            _sync(device)
+            start = time.perf_counter()
+            observation = pipelines[name]({**raw})
+            elapsed = time.perf_counter() - start
+            if rep:
+                times[name].append(elapsed + act_time(policy, observation, device))
+        start = time.perf_counter()
+        check_step({TransitionKey.OBSERVATION: raw})
+        if rep:
+            step_times.append(time.perf_counter() - start)
+    without, with_checks = (statistics.median(times[n]) for n in pipelines)
+    return [
+        f"| {size} | {encoders} | preprocess + select_action (s) | {without:.4f} (without checks) | "
+        f"{with_checks:.4f} (with checks) | {with_checks / without:.3f}x |",
+        f"| {size} | {encoders} | the input check step alone (s) | - | {statistics.median(step_times):.6f} | - |",
+    ]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", nargs="+", default=["tiny"], choices=["tiny", "base"])
@@ -250,6 +300,11 @@ def main() -> None:
     parser.add_argument("--reps", type=int, default=3)
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "lerobot_fuse_bench")
+    parser.add_argument(
+        "--input-checks",
+        action="store_true",
+        help="instead: FuSe's preprocess + select_action with and without the input checks",
+    )
     args = parser.parse_args()
     args.workdir.mkdir(parents=True, exist_ok=True)
     print(
@@ -258,9 +313,10 @@ def main() -> None:
     )
     print("| backbone | encoders | measure | SmolVLA | FuSe | FuSe / SmolVLA |")
     print("| --- | --- | --- | --- | --- | --- |")
+    measure = check_cost if args.input_checks else run
     for size in args.sizes:
         for encoders in args.encoders:
-            for row in run(size, encoders, args.batch, args.reps, args.device, args.workdir):
+            for row in measure(size, encoders, args.batch, args.reps, args.device, args.workdir):
                 print(row, flush=True)
 
 

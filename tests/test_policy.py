@@ -124,18 +124,6 @@ def test_wrong_shape_names_key_expected_and_found(make_policy, table_path):
         policy.forward(batch)
 
 
-def test_nan_in_a_sensor_is_an_error(make_policy, table_path):
-    policy, pre, _ = make_policy(language_table_path=table_path)
-    raw = raw_batch(2)
-    raw[TACTILE[0]][0, 0, 0, 0] = float("nan")
-    with pytest.raises(ValueError, match="observation.tactile.left' contains NaN"):
-        policy.forward(pre(raw))
-    raw = raw_batch(2)
-    raw[WAVEFORM][1, 5] = float("inf")
-    with pytest.raises(ValueError, match="observation.audio.waveform' contains NaN"):
-        pre(raw)
-
-
 def test_features_are_routed_by_key(make_policy):
     policy, _, _ = make_policy()
     config = policy.config

@@ -26,6 +26,7 @@ from lerobot_fuse.encoders import AudioEncoder, TactileEncoder
 from lerobot_fuse.generative import COMBINATIONS, DescriptionDecoder, combination_index
 from lerobot_fuse.language import COMMAND_INDEX
 from lerobot_fuse.policy.configuration_fuse import FuseConfig
+from lerobot_fuse.policy.input_checks import check_finite
 from lerobot_fuse.policy.processor_fuse import COMMAND_MASK, COMMAND_TOKENS, COMMAND_VALID
 from lerobot_fuse.readouts import AttentionPooling, LanguageReadouts
 
@@ -46,8 +47,7 @@ def _check_sensor(key: str, x: Tensor, expected: tuple[int, ...]) -> None:
         )
     if not x.is_floating_point():
         raise ValueError(f"'{key}': expected a float tensor, found {x.dtype}")
-    if not torch.isfinite(x).all():
-        raise ValueError(f"'{key}' contains NaN or inf values")
+    check_finite(key, x)  # the preprocessor checked the raw inputs; this guards batches built by hand
 
 
 class FuseModel(nn.Module):

@@ -1,6 +1,6 @@
 """Pre- and post-processing pipelines of the FuSe policy, and FuSe's own processor steps.
 
-Preprocessing: rename, batch dim, FuSe language (instruction sampling and the modal commands), newline,
+Preprocessing: rename, batch dim, input checks (`input_checks.py`), FuSe language (instruction sampling and the modal commands), newline,
 tokenisation of the instruction, device, normalisation of state and action only, tactile background
 subtraction and resize, audio waveform to log-mel. Postprocessing: unnormalise, to CPU.
 """
@@ -30,6 +30,8 @@ from torch import Tensor
 from lerobot_fuse.encoders import LogMelSpectrogram, background_subtract
 from lerobot_fuse.language import LanguageTable, sample_instruction
 from lerobot_fuse.policy.configuration_fuse import FuseConfig
+from lerobot_fuse.policy.input_checks import check_finite as _check_finite
+from lerobot_fuse.policy.input_checks import input_check_step
 
 COMMAND_TOKENS = "observation.language.fuse_command_tokens"
 COMMAND_MASK = "observation.language.fuse_command_attention_mask"
@@ -46,11 +48,6 @@ def _last_frame(x: Tensor, ndim: int) -> Tensor:
     if x.ndim == ndim + 1:
         return x[:, -1]
     return x.unsqueeze(0) if x.ndim == ndim - 1 else x
-
-
-def _check_finite(key: str, x: Tensor) -> None:
-    if not torch.isfinite(x).all():
-        raise ValueError(f"'{key}' contains NaN or inf values")
 
 
 @ProcessorStepRegistry.register(name="fuse_language_processor")
@@ -316,6 +313,7 @@ def make_fuse_pre_post_processors(
     input_steps = [
         steps.rename_observations,
         steps.add_batch_dim,
+        input_check_step(config),  # non-finite values and a bad microphone flag, named by key
         FuseLanguageProcessorStep(
             language_table=load_language_table(config).to_dict(),
             tokenizer_name=tokenizer,
