@@ -147,3 +147,21 @@ def test_sample_rate_is_adopted_from_the_data_set(backbone_dir):
     assert config.audio_sample_rate == 8000
     config.set_dataset_feature_metadata({WAVEFORM: {"dtype": "float32"}})  # no info: unchanged
     assert config.audio_sample_rate == 8000
+
+
+def test_processor_factory_reads_the_language_table_from_the_dataset_meta(backbone_dir, dataset_root):
+    # The public route: LeRobot's factory passes `dataset_meta` to a processor factory that declares it.
+    from fuse_fixtures import language_table, tiny_config
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_fuse.policy.processor_fuse import FuseLanguageProcessorStep
+
+    meta = LeRobotDatasetMetadata("local/fuse_tiny", root=dataset_root)
+    config = tiny_config(backbone_dir)
+    pre, _ = make_pre_post_processors(config, dataset_stats=meta.stats, dataset_meta=meta)
+    (step,) = [s for s in pre.steps if isinstance(s, FuseLanguageProcessorStep)]
+    assert step.get_config()["language_table"] == language_table().to_dict()
+    bare, _ = make_pre_post_processors(tiny_config(backbone_dir), dataset_stats=meta.stats)
+    (step,) = [s for s in bare.steps if isinstance(s, FuseLanguageProcessorStep)]
+    assert step.get_config()["language_table"] == {}

@@ -274,11 +274,13 @@ class FusePolicy(PreTrainedPolicy):
     config_class = FuseConfig
     name = "fuse"
 
-    def __init__(self, config: FuseConfig, **kwargs):
+    def __init__(self, config: FuseConfig, *, weights_from_checkpoint: bool = False, **kwargs):
         """Builds the model and, when `config.load_backbone_weights`, loads the backbone checkpoint.
 
         Args:
             config: The FuSe config.
+            weights_from_checkpoint: The caller loads a FuSe checkpoint's weights next (set by
+                `from_pretrained`), so the backbone checkpoint is not read.
             **kwargs: `dataset_stats` and `dataset_meta` passed by LeRobot's factory (unused here: the
                 processors normalise, and the language table is read by the preprocessor).
         """
@@ -286,7 +288,7 @@ class FusePolicy(PreTrainedPolicy):
         config.validate_features()
         self.config = config
         self.model = FuseModel(config)
-        if config.load_backbone_weights and not getattr(config, "_loading_checkpoint", False):
+        if config.load_backbone_weights and not weights_from_checkpoint:
             self._load_backbone()
         self.reset()
 
@@ -307,30 +309,14 @@ class FusePolicy(PreTrainedPolicy):
         self.backbone_load_report = report
 
     @classmethod
-    def from_pretrained(cls, pretrained_name_or_path, *, config: FuseConfig | None = None, **kwargs):
-        """Loads a FuSe checkpoint; its weights include the backbone's, so the backbone is not reloaded."""
-        if config is None:
-            config = FuseConfig.from_pretrained(
-                pretrained_name_or_path,
-                **{
-                    k: kwargs[k]
-                    for k in (
-                        "force_download",
-                        "resume_download",
-                        "proxies",
-                        "token",
-                        "cache_dir",
-                        "local_files_only",
-                        "revision",
-                    )
-                    if k in kwargs
-                },
-            )
-        config._loading_checkpoint = True
-        try:
-            return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
-        finally:
-            config._loading_checkpoint = False
+    def from_pretrained(cls, pretrained_name_or_path, **kwargs):
+        """Loads a FuSe checkpoint (see `PreTrainedPolicy.from_pretrained` for the arguments).
+
+        The checkpoint's weights include the backbone's, so the backbone checkpoint is not read:
+        LeRobot's `from_pretrained` hands keyword arguments it does not know to the constructor
+        (``cls(config, **kwargs)``), and `PreTrainedConfig.from_pretrained` ignores them.
+        """
+        return super().from_pretrained(pretrained_name_or_path, weights_from_checkpoint=True, **kwargs)
 
     def get_optim_params(self):
         return [p for p in self.parameters() if p.requires_grad]

@@ -277,11 +277,23 @@ class FuseAudioProcessorStep(ProcessorStep):
         return features
 
 
-def load_language_table(config: FuseConfig) -> LanguageTable:
-    """The language table named by the config, else the one of the data set being trained on."""
+def load_language_table(config: FuseConfig, dataset_meta: Any | None = None) -> LanguageTable:
+    """The language table named by the config, else the one of the data set being trained on.
+
+    Args:
+        config: The FuSe config (`language_table_path` wins).
+        dataset_meta: The training data set's `LeRobotDatasetMetadata`; its ``root`` holds
+            ``meta/fuse_language.json``.
+    """
     if config.language_table_path:
         return LanguageTable.load(config.language_table_path)
-    meta = getattr(config, "_runtime_dataset_meta", None)
+    meta = dataset_meta
+    if meta is None:
+        # lerobot-train 0.6.1 passes `dataset_meta` to a processor factory only when it trains a reward
+        # model (lerobot_train.py: `if cfg.is_reward_model_training`); for a policy the one route to the
+        # data set is the attribute `make_policy` sets on the config just before. LeRobot's own GR00T
+        # factory falls back the same way. No public route exists; drop this once LeRobot passes it.
+        meta = getattr(config, "_runtime_dataset_meta", None)
     table = LanguageTable.from_dataset_root(getattr(meta, "root", None))
     if not len(table):
         logging.warning(
@@ -294,6 +306,7 @@ def load_language_table(config: FuseConfig) -> LanguageTable:
 def make_fuse_pre_post_processors(
     config: FuseConfig,
     dataset_stats: dict[str, dict[str, Tensor]] | None = None,
+    dataset_meta: Any | None = None,
 ) -> tuple[
     PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
     PolicyProcessorPipeline[PolicyAction, PolicyAction],
@@ -303,6 +316,8 @@ def make_fuse_pre_post_processors(
     Args:
         config: The FuSe config (its features routed, see `FuseConfig.validate_features`).
         dataset_stats: Statistics for normalising state and action.
+        dataset_meta: The training data set's metadata (LeRobot's factory passes it to factories that
+            declare it); its language table is saved with the preprocessor.
     """
     from lerobot_fuse.backbones import tokenizer_name
 
@@ -315,7 +330,7 @@ def make_fuse_pre_post_processors(
         steps.add_batch_dim,
         input_check_step(config),  # non-finite values and a bad microphone flag, named by key
         FuseLanguageProcessorStep(
-            language_table=load_language_table(config).to_dict(),
+            language_table=load_language_table(config, dataset_meta).to_dict(),
             tokenizer_name=tokenizer,
             max_length=config.max_description_length,
             rephrase_prob=config.rephrase_prob,
