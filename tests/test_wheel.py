@@ -83,7 +83,9 @@ def test_wheel_ships_configs_and_commands_work_from_any_directory(installed, sta
             python,
             "-c",
             "import lerobot_fuse, lerobot_fuse.resources as r; print(lerobot_fuse.__file__); "
-            "print(r.config_dir()); print(r.config_dir('convert'))",
+            "print(r.config_dir()); print(r.config_dir('convert')); "
+            "from lerobot_fuse.policy.model_card import TEMPLATE; from importlib.resources import files; "
+            "print(files('lerobot_fuse.templates').joinpath(TEMPLATE))",
         ],
         elsewhere,
         env,
@@ -93,6 +95,7 @@ def test_wheel_ships_configs_and_commands_work_from_any_directory(installed, sta
     assert Path(where[1]) == package_dir / "configs" and not Path(where[1]).is_symlink()
     assert (Path(where[1]) / "experiment" / "bag.yaml").is_file()
     assert (Path(where[2]) / "widowx.yaml").is_file()
+    assert Path(where[3]).is_file() and Path(where[3]).is_relative_to(package_dir)  # the Hub card template
 
     printed = _run(
         [bin_dir / "lerobot-fuse", "train", "experiment=bag", "--print-command"], elsewhere, env

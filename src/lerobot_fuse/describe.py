@@ -32,17 +32,10 @@ def describe_frames(
     """
     import torch
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    from lerobot.policies.factory import make_pre_post_processors
 
-    from lerobot_fuse.policy.modeling_fuse import FusePolicy
+    from lerobot_fuse.policy.loading import load_policy_and_processors
 
-    policy = FusePolicy.from_pretrained(policy_path)
-    policy.to(device)
-    preprocessor, _ = make_pre_post_processors(
-        policy.config,
-        pretrained_path=str(policy_path),
-        preprocessor_overrides={"device_processor": {"device": device}},
-    )
+    policy, preprocessor, _ = load_policy_and_processors(policy_path, device)
     dataset = LeRobotDataset(repo_id, root=dataset_root)
     records = []
     for index in frames:

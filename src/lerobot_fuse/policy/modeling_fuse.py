@@ -318,6 +318,25 @@ class FusePolicy(PreTrainedPolicy):
         """
         return super().from_pretrained(pretrained_name_or_path, weights_from_checkpoint=True, **kwargs)
 
+    def generate_model_card(
+        self,
+        dataset_repo_id: str,
+        model_type: str,
+        license: str | None,
+        tags: list[str] | None,
+        cfg=None,
+        dataset_meta=None,
+    ):
+        """FuSe's Hub card (backbone as `base_model`, sensors, losses, data set, how to describe).
+
+        The hook LeRobot's `push_model_to_hub` calls; validated against the Hub's schema as LeRobot does.
+        """
+        from lerobot_fuse.policy.model_card import fuse_model_card
+
+        card = fuse_model_card(self, dataset_repo_id, license, tags, cfg=cfg, dataset_meta=dataset_meta)
+        card.validate()
+        return card
+
     def get_optim_params(self):
         return [p for p in self.parameters() if p.requires_grad]
 

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_fuse.language import COMMAND_INDEX, COMMAND_ORDER
+from lerobot_fuse.policy.loading import load_policy_and_processors
 
 logger = logging.getLogger(__name__)
 # The 7 non-empty sensor combinations, in command order.
@@ -36,22 +37,6 @@ FIRST_STAGE_PROMPT = "Push the {color} button."
 def normalise(text: str) -> str:
     """Lower case, single spaces, no trailing punctuation (for exact-match scoring)."""
     return re.sub(r"\s+", " ", text.strip().lower()).rstrip(".?! ")
-
-
-def _load(policy_path: Path, device: str = "cpu"):
-    from lerobot.policies.factory import make_pre_post_processors
-
-    from lerobot_fuse.policy.modeling_fuse import FusePolicy
-
-    policy = FusePolicy.from_pretrained(policy_path)
-    policy.to(device)
-    policy.eval()
-    preprocessor, postprocessor = make_pre_post_processors(
-        policy.config,
-        pretrained_path=str(policy_path),
-        preprocessor_overrides={"device_processor": {"device": device}},
-    )
-    return policy, preprocessor, postprocessor
 
 
 def _batched(observation: dict) -> dict:
@@ -120,7 +105,7 @@ def two_stage_episodes(
     from lerobot_fuse.sim.env_config import FuseSimEnvConfig
     from lerobot_fuse.sim.objects import REFERENCE_BUTTON_COLOR
 
-    policy, preprocessor, postprocessor = _load(Path(policy_path))
+    policy, preprocessor, postprocessor = load_policy_and_processors(Path(policy_path))
     env_kwargs = dict(task="compositional", compositional_variant="button", camera_height=camera_size)
     env_kwargs.update(camera_width=camera_size, episode_length=episode_length)
     env = FuseSimEnv(**env_kwargs)
@@ -196,7 +181,7 @@ def score_describe(
 
     from lerobot_fuse.language import LanguageTable
 
-    policy, preprocessor, _ = _load(Path(policy_path))
+    policy, preprocessor, _ = load_policy_and_processors(Path(policy_path))
     dataset = LeRobotDataset(repo_id, root=dataset_root)
     table = LanguageTable.from_dataset_root(dataset_root)
     per = {combo: {"n": 0, "exact": 0} for combo in COMBINATIONS}
