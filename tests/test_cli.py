@@ -41,13 +41,13 @@ def test_every_subcommand_is_registered():
     }
 
 
-def test_recipe_tiny_model_size_matches_the_package_cpu_settings():
-    # configs/ is not installed with the package, so the CPU settings exist twice; keep them equal.
-    import yaml
+def test_recipe_tiny_model_size_and_the_package_cpu_flags_give_the_same_policy():
+    # One definition (configs/model_size/tiny.yaml) reached two ways: the recipe and cpu_policy_flags().
+    from lerobot_fuse.recipes.compose import recipe_args
+    from lerobot_fuse.tiny_backbone import CPU_FUSE_OVERRIDES, cpu_policy_flags
 
-    from lerobot_fuse.tiny_backbone import CPU_FUSE_OVERRIDES
-
-    recipe = yaml.safe_load((Path(__file__).parents[1] / "configs" / "model_size" / "tiny.yaml").read_text())
-    recipe.pop("audio_sample_rate")  # fuse_sim's rate; the package's flags take it from the data set
-    normalise = {k: list(v) if isinstance(v, tuple) else v for k, v in CPU_FUSE_OVERRIDES.items()}
-    assert recipe == normalise
+    args = recipe_args(["model_size=tiny"])
+    flags = cpu_policy_flags(audio_sample_rate=8000)
+    assert len(flags) == len(CPU_FUSE_OVERRIDES) + 1 >= 10
+    assert CPU_FUSE_OVERRIDES["audio_encoder_layers"] == (1, 1, 1, 1)
+    assert [f for f in flags if f not in args] == []

@@ -58,3 +58,26 @@ def hydra_context(config_dir: str | Path | None = None, group: str = "", version
             yield
     finally:
         GlobalHydra.instance().clear()
+
+
+CPU_PRESET = "model_size/tiny.yaml"
+# Set by the simulator's recordings, not by the model size: a data set's own rate wins
+# (`FuseConfig.set_dataset_feature_metadata`), so the package's CPU flags leave it out.
+DATASET_SET_KEYS = ("audio_sample_rate",)
+
+
+def cpu_preset() -> dict:
+    """The CPU-sized FuSe encoders and heads: `configs/model_size/tiny.yaml`, the one definition.
+
+    Returns:
+        ``{policy field: value}`` (lists as tuples), without the keys a data set sets itself
+        (`DATASET_SET_KEYS`).
+    """
+    import yaml
+
+    values = yaml.safe_load((config_dir() / CPU_PRESET).read_text())
+    return {
+        key: tuple(value) if isinstance(value, list) else value
+        for key, value in values.items()
+        if key not in DATASET_SET_KEYS
+    }

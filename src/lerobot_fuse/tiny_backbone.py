@@ -14,32 +14,15 @@ import logging
 from pathlib import Path
 
 from lerobot_fuse.language import COMMAND_ORDER, button_commands, rephrase, template_commands
+from lerobot_fuse.resources import cpu_preset
 
 VLM_SUBDIR = "vlm"
 
 # FuSe settings that pair with the tiny backbone: small tactile/audio encoders and heads, so a training
 # step takes a fraction of a second on a CPU (the paper's ViT-S/16 and ResNet-26 dominate otherwise).
+# Defined once, in configs/model_size/tiny.yaml (the recipes' `model_size=tiny`); see `resources.cpu_preset`.
 # Give them as `--policy.<name>=<value>` to lerobot-train (see `cpu_policy_flags`).
-CPU_FUSE_OVERRIDES: dict = dict(
-    tactile_encoder="vit_tiny_patch16_224",
-    tactile_size=32,
-    tactile_encoder_width=32,
-    tactile_encoder_depth=1,
-    audio_n_fft=256,
-    audio_n_mels=32,
-    audio_frames=32,
-    audio_encoder_layers=(1, 1, 1, 1),
-    audio_encoder_channels=(16, 16, 32, 32),
-    audio_encoder_groups=4,
-    audio_tokens=4,
-    num_readout_tokens=4,
-    pooling_heads=4,
-    contrastive_dim=16,
-    generative_width=32,
-    generative_heads=2,
-    generative_layers=1,
-    max_description_length=24,
-)
+CPU_FUSE_OVERRIDES: dict = cpu_preset()
 
 
 def cpu_policy_flags(**extra) -> list[str]:
