@@ -18,12 +18,8 @@ from lerobot_fuse.language import (
     sample_instruction,
     template_commands,
 )
-from lerobot_fuse.policy.processor_fuse import (
-    COMMAND_INDEX_KEY,
-    COMMAND_TOKENS,
-    COMMAND_VALID,
-    FuseLanguageProcessorStep,
-)
+from lerobot_fuse.policy.processor_fuse import FuseLanguageProcessorStep
+from lerobot_fuse.vocabulary import COMMAND_INDEX_KEY, COMMAND_TOKENS, COMMAND_VALID
 
 
 def test_templates_follow_the_grammar():
@@ -120,3 +116,14 @@ def test_language_step_samples_only_when_actions_are_present(backbone_dir):
     # The saved config carries the table, so a reloaded step samples from the same commands.
     reloaded = FuseLanguageProcessorStep(**step.get_config())
     assert reloaded._table.to_dict() == table.to_dict()
+
+
+def test_vocabulary_commands_and_keys():
+    from lerobot.utils.constants import OBS_LANGUAGE, OBS_PREFIX
+
+    from lerobot_fuse import vocabulary as v
+
+    assert v.COMMAND_ORDER[1] == "" and 1 not in v.CONTRASTIVE_COMMANDS and len(v.CONTRASTIVE_COMMANDS) == 8
+    assert [v.COMMAND_INDEX[c] for c in v.COMBINATIONS] == list(range(2, 9))
+    assert v.background_key(v.TACTILE_LEFT) == "observation.tactile.left_background"
+    assert v.AUDIO_VALID.startswith(OBS_PREFIX) and COMMAND_TOKENS.startswith(OBS_LANGUAGE)

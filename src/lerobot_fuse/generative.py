@@ -9,22 +9,11 @@ input token). It is autoregressive (teacher-forced cross-entropy in training, gr
 
 from __future__ import annotations
 
-from itertools import combinations
-
 import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
 
-from lerobot_fuse.language import COMMAND_INDEX
-
-MODALITIES = ("visual", "tactile", "audio")
-# The 7 sensor combinations, in the order of their commands in COMMAND_ORDER.
-COMBINATIONS: tuple[frozenset[str], ...] = tuple(
-    sorted(
-        (frozenset(c) for n in (1, 2, 3) for c in combinations(MODALITIES, n)),
-        key=lambda c: COMMAND_INDEX[c],
-    )
-)
+from lerobot_fuse.vocabulary import COMBINATIONS, MODALITIES
 
 
 def combination_index(sensors: tuple[str, ...] | list[str] | frozenset[str]) -> int:

@@ -15,24 +15,11 @@ import random
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from lerobot_fuse.vocabulary import COMMAND_INDEX, COMMAND_ORDER, NUM_COMMANDS  # noqa: F401  (re-exported)
+
 FORMAT = "fuse-language/1"
 LANGUAGE_TABLE_PATH = "meta/fuse_language.json"
-COMMAND_ORDER: tuple[str, ...] = (
-    "simple",
-    "",
-    "visual",
-    "tactile",
-    "audio",
-    "visual,tactile",
-    "visual,audio",
-    "tactile,audio",
-    "visual,tactile,audio",
-)
-NUM_COMMANDS = len(COMMAND_ORDER)
-# Index of the command that names exactly this set of modalities.
-COMMAND_INDEX: dict[frozenset[str], int] = {
-    frozenset(name.split(",")): i for i, name in enumerate(COMMAND_ORDER) if name and name != "simple"
-}
+# The command order, its indices and the modality names live in `vocabulary.py` (re-exported here).
 NUM_REPHRASINGS = 20
 
 # The project's own rephrasing vocabulary: verb phrases that may replace the leading verb of a command

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lerobot_fuse import resources
+from lerobot_fuse.vocabulary import AUDIO_VALID, NUM_COMMANDS, OBS_AUDIO
 
 from .tfds_build import FeatureSpec, TfdsBuild
 
@@ -237,14 +238,14 @@ def resolve_plan(mapping: dict, build: TfdsBuild) -> Plan:
             f"{build.path}/features.json, found {specs[instruction].python_class if instruction in specs else 'nothing'}"
         )
     command_keys = None
-    rephrasing_keys: list[list[str]] = [[] for _ in range(9)]
+    rephrasing_keys: list[list[str]] = [[] for _ in range(NUM_COMMANDS)]
     pattern = language.get("commands")
     if pattern:
-        keys = [pattern.format(i=i) for i in range(9)]
+        keys = [pattern.format(i=i) for i in range(NUM_COMMANDS)]
         if all(k in specs for k in keys):
             command_keys = keys
             rpattern = language.get("rephrasings")
-            for i in range(9):
+            for i in range(NUM_COMMANDS):
                 j = 0
                 while rpattern and rpattern.format(i=i, j=j) in specs:
                     rephrasing_keys[i].append(rpattern.format(i=i, j=j))
@@ -253,7 +254,7 @@ def resolve_plan(mapping: dict, build: TfdsBuild) -> Plan:
     if valid_source and valid_source not in specs:
         absent.append(f"audio.valid_source ({valid_source})")
         valid_source = None
-    has_audio = any(e.feature is not None and e.target.startswith("observation.audio.") for e in entries)
+    has_audio = any(e.feature is not None and e.target.startswith(f"{OBS_AUDIO}.") for e in entries)
 
     used = {e.source for e in entries} | {instruction} | set(command_keys or [])
     used |= {k for keys in rephrasing_keys for k in keys}
@@ -268,7 +269,7 @@ def resolve_plan(mapping: dict, build: TfdsBuild) -> Plan:
         entries=entries,
         instruction=instruction,
         valid_source=valid_source,
-        valid_target=audio.get("valid_target", "observation.audio.valid"),
+        valid_target=audio.get("valid_target", AUDIO_VALID),
         command_keys=command_keys,
         rephrasing_keys=rephrasing_keys,
         attributes=language.get("attributes"),

@@ -9,7 +9,19 @@ from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTr
 from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
-SENSOR_NAMES = ("tactile", "audio")
+from lerobot_fuse.vocabulary import (
+    AUDIO,
+    AUDIO_MEL,
+    AUDIO_VALID,
+    AUDIO_WAVEFORM,
+    NUM_COMBINATIONS,
+    SENSORS,
+    TACTILE,
+    TACTILE_KEYS,
+    background_key,
+)
+
+SENSOR_NAMES = SENSORS
 
 
 @PreTrainedConfig.register_subclass("fuse")
@@ -118,16 +130,14 @@ class FuseConfig(PreTrainedConfig):
     num_denoising_steps: int = 10
     tokenizer_max_length: int = 48
 
-    tactile_keys: list[str] = field(
-        default_factory=lambda: ["observation.tactile.left", "observation.tactile.right"]
-    )
+    tactile_keys: list[str] = field(default_factory=lambda: list(TACTILE_KEYS))
     tactile_background_keys: list[str] | None = None
     tactile_size: int = 224
     tactile_mean: tuple[float, float, float] = (0.0, 0.0, 0.0)
     tactile_std: tuple[float, float, float] = (0.1, 0.1, 0.1)
-    audio_waveform_key: str = "observation.audio.waveform"
-    audio_mel_key: str = "observation.audio.mel"
-    audio_valid_key: str = "observation.audio.valid"
+    audio_waveform_key: str = AUDIO_WAVEFORM
+    audio_mel_key: str = AUDIO_MEL
+    audio_valid_key: str = AUDIO_VALID
     audio_sample_rate: int = 44_100
     audio_n_fft: int = 2048
     audio_hop_length: int | None = None
@@ -194,16 +204,16 @@ class FuseConfig(PreTrainedConfig):
                 f"tactile_background_keys: expected one per tactile key ({len(self.tactile_keys)}), "
                 f"found {len(self.tactile_background_keys)}"
             )
-        if not 1 <= self.generative_combinations_per_step <= 7:
+        if not 1 <= self.generative_combinations_per_step <= NUM_COMBINATIONS:
             raise ValueError(
-                f"generative_combinations_per_step must be in 1..7, found {self.generative_combinations_per_step}"
+                f"generative_combinations_per_step must be in 1..{NUM_COMBINATIONS}, found {self.generative_combinations_per_step}"
             )
 
     @property
     def background_keys(self) -> list[str]:
         """The background key of each tactile key (empty when subtraction is disabled)."""
         if self.tactile_background_keys is None:
-            return [f"{key}_background" for key in self.tactile_keys]
+            return [background_key(key) for key in self.tactile_keys]
         return list(self.tactile_background_keys)
 
     @property
@@ -222,12 +232,12 @@ class FuseConfig(PreTrainedConfig):
 
     @property
     def has_tactile(self) -> bool:
-        return any(k in self.sensor_features for k in self.tactile_keys) or "tactile" in self.optional_sensors
+        return any(k in self.sensor_features for k in self.tactile_keys) or TACTILE in self.optional_sensors
 
     @property
     def has_audio(self) -> bool:
         keys = (self.audio_waveform_key, self.audio_mel_key)
-        return any(k in self.sensor_features for k in keys) or "audio" in self.optional_sensors
+        return any(k in self.sensor_features for k in keys) or AUDIO in self.optional_sensors
 
     def validate_features(self) -> None:
         """Routes features by key: FuSe sensors out of `input_features` into `sensor_features`.
@@ -266,7 +276,7 @@ class FuseConfig(PreTrainedConfig):
                 f"{sorted(self.sensor_keys)}; found {sorted(self.sensor_features) or 'none'}"
             )
         for key in self.tactile_keys:
-            if key not in self.sensor_features and "tactile" not in self.optional_sensors:
+            if key not in self.sensor_features and TACTILE not in self.optional_sensors:
                 raise ValueError(
                     f"tactile key '{key}' is not among the data set features (add 'tactile' to "
                     f"optional_sensors if some data has no touch)"

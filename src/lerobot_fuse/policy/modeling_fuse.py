@@ -23,15 +23,22 @@ from lerobot_fuse.attention import Role, TokenGroup
 from lerobot_fuse.backbones import make_backbone
 from lerobot_fuse.contrastive import ContrastiveHead
 from lerobot_fuse.encoders import AudioEncoder, TactileEncoder
-from lerobot_fuse.generative import COMBINATIONS, DescriptionDecoder, combination_index
-from lerobot_fuse.language import COMMAND_INDEX
+from lerobot_fuse.generative import DescriptionDecoder, combination_index
 from lerobot_fuse.policy.configuration_fuse import FuseConfig
 from lerobot_fuse.policy.input_checks import check_finite
-from lerobot_fuse.policy.processor_fuse import COMMAND_MASK, COMMAND_TOKENS, COMMAND_VALID
 from lerobot_fuse.readouts import AttentionPooling, LanguageReadouts
-
-# The 8 instruction types of the contrastive loss: every command but the unused index 1.
-CONTRASTIVE_COMMANDS = [0, 2, 3, 4, 5, 6, 7, 8]
+from lerobot_fuse.vocabulary import (
+    AUDIO,
+    COMBINATIONS,
+    COMMAND_INDEX,
+    COMMAND_MASK,
+    COMMAND_TOKENS,
+    COMMAND_VALID,
+    CONTRASTIVE_COMMANDS,
+    MODALITIES,
+    TACTILE,
+    VISUAL,
+)
 
 
 def _require(batch: dict[str, Tensor], key: str, what: str) -> Tensor:
@@ -119,7 +126,7 @@ class FuseModel(nn.Module):
                     _check_sensor(key, image, (3, size, size))
                     frames.append(image)
                     present.append(torch.ones(batch_size, dtype=torch.bool, device=device))
-                elif "tactile" in config.optional_sensors:
+                elif TACTILE in config.optional_sensors:
                     frames.append(torch.zeros(batch_size, 3, size, size, device=device))
                     present.append(torch.zeros(batch_size, dtype=torch.bool, device=device))
                 else:
@@ -128,7 +135,7 @@ class FuseModel(nn.Module):
                     )
             tokens = self.tactile_encoder(torch.stack(frames, dim=1))
             mask = torch.stack(present, dim=1).repeat_interleave(config.tactile_tokens_per_sensor, dim=1)
-            groups["tactile"] = TokenGroup("tactile", Role.CONTEXT, tokens, mask)
+            groups[TACTILE] = TokenGroup(TACTILE, Role.CONTEXT, tokens, mask)
         if self.audio_encoder is not None:
             key = config.audio_mel_key
             expected = (config.audio_n_mels, config.audio_frames)
@@ -139,7 +146,7 @@ class FuseModel(nn.Module):
                 if config.audio_valid_key in batch:
                     valid = batch[config.audio_valid_key].reshape(batch_size, -1)[:, -1]
                     present = present & (valid > 0.5)
-            elif "audio" in config.optional_sensors:
+            elif AUDIO in config.optional_sensors:
                 mel = torch.full((batch_size, *expected), -1.0, device=device)
                 present = torch.zeros(batch_size, dtype=torch.bool, device=device)
             else:
@@ -150,8 +157,8 @@ class FuseModel(nn.Module):
                     f"from '{config.audio_waveform_key}'",
                 )
             tokens = self.audio_encoder(mel)
-            groups["audio"] = TokenGroup(
-                "audio", Role.CONTEXT, tokens, present[:, None].expand(-1, tokens.shape[1])
+            groups[AUDIO] = TokenGroup(
+                AUDIO, Role.CONTEXT, tokens, present[:, None].expand(-1, tokens.shape[1])
             )
         return groups
 
@@ -183,7 +190,7 @@ class FuseModel(nn.Module):
         batch_size = state.tokens.shape[0]
         readouts = self.readouts.group(batch_size)
         merged = []
-        named = [("visual", g) for g in cameras] + list(sensors.items()) + [(None, state), (None, readouts)]
+        named = [(VISUAL, g) for g in cameras] + list(sensors.items()) + [(None, state), (None, readouts)]
         for sensor, group in named:
             masks = [group.mask & (sensor is None or sensor in shown) for shown in passes]
             merged.append(
@@ -208,20 +215,20 @@ class FuseModel(nn.Module):
         combos = list(COMBINATIONS)
         if config.generative_combinations_per_step < len(combos):
             combos = self._rng.sample(combos, config.generative_combinations_per_step)
-        everything = frozenset(("visual", "tactile", "audio"))
+        everything = frozenset(MODALITIES)
         passes = ([everything] if config.lambda_ > 0 else []) + (combos if config.beta > 0 else [])
         outputs = self.readout_outputs(cameras, sensors, state, passes)
         zero = outputs.sum() * 0.0
         contrastive, generative = zero, zero
         if config.lambda_ > 0:
             observation = self.contrastive.embed_observation(outputs[0])
-            command_tokens = tokens[:, CONTRASTIVE_COMMANDS]
+            command_tokens = tokens[:, list(CONTRASTIVE_COMMANDS)]
             features = self.backbone.text_features(command_tokens.flatten(0, 1))
             language = self.contrastive.embed_language(
-                features, token_mask[:, CONTRASTIVE_COMMANDS].flatten(0, 1)
+                features, token_mask[:, list(CONTRASTIVE_COMMANDS)].flatten(0, 1)
             )
             language = language.reshape(*command_tokens.shape[:2], -1)
-            contrastive = self.contrastive.loss(observation, language, valid[:, CONTRASTIVE_COMMANDS])
+            contrastive = self.contrastive.loss(observation, language, valid[:, list(CONTRASTIVE_COMMANDS)])
         if config.beta > 0:
             generative_outputs = outputs[1:] if config.lambda_ > 0 else outputs
             command = [COMMAND_INDEX[c] for c in combos]

@@ -32,11 +32,14 @@ from lerobot_fuse.language import LanguageTable, sample_instruction
 from lerobot_fuse.policy.configuration_fuse import FuseConfig
 from lerobot_fuse.policy.input_checks import check_finite as _check_finite
 from lerobot_fuse.policy.input_checks import input_check_step
-
-COMMAND_TOKENS = "observation.language.fuse_command_tokens"
-COMMAND_MASK = "observation.language.fuse_command_attention_mask"
-COMMAND_VALID = "observation.language.fuse_command_valid"
-COMMAND_INDEX_KEY = "observation.language.fuse_instruction_index"
+from lerobot_fuse.vocabulary import (
+    AUDIO_MEL,
+    AUDIO_WAVEFORM,
+    COMMAND_INDEX_KEY,
+    COMMAND_MASK,
+    COMMAND_TOKENS,
+    COMMAND_VALID,
+)
 
 
 def _last_frame(x: Tensor, ndim: int) -> Tensor:
@@ -219,8 +222,8 @@ class FuseTactileProcessorStep(ProcessorStep):
 class FuseAudioProcessorStep(ProcessorStep):
     """Turns the trailing waveform window into a log-mel spectrogram at `mel_key` (or checks a given one)."""
 
-    waveform_key: str = "observation.audio.waveform"
-    mel_key: str = "observation.audio.mel"
+    waveform_key: str = AUDIO_WAVEFORM
+    mel_key: str = AUDIO_MEL
     sample_rate: int = 44_100
     n_fft: int = 2048
     hop_length: int | None = None

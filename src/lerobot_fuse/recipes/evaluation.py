@@ -25,12 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_fuse.language import COMMAND_INDEX, COMMAND_ORDER
 from lerobot_fuse.policy.loading import load_policy_and_processors
+from lerobot_fuse.vocabulary import COMBINATIONS as SENSOR_COMBINATIONS
+from lerobot_fuse.vocabulary import COMMAND_INDEX, COMMAND_ORDER
 
 logger = logging.getLogger(__name__)
 # The 7 non-empty sensor combinations, in command order.
-COMBINATIONS: tuple[str, ...] = tuple(name for name in COMMAND_ORDER if name and name != "simple")
+COMBINATIONS: tuple[str, ...] = tuple(COMMAND_ORDER[COMMAND_INDEX[c]] for c in SENSOR_COMBINATIONS)
 FIRST_STAGE_PROMPT = "Push the {color} button."
 
 

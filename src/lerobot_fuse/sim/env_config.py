@@ -22,19 +22,20 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.processor import ObservationProcessorStep, PolicyProcessorPipeline, ProcessorStepRegistry
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE, OBS_STR
 
+from lerobot_fuse import vocabulary
 from lerobot_fuse.sim import GYM_ID
 from lerobot_fuse.sim.env import ACTION_DIM, FPS, STATE_DIM
 
 # Env observation key -> schema key, for the keys the processor step converts.
 TACTILE_KEYS: dict[str, str] = {
-    "tactile_left": "observation.tactile.left",
-    "tactile_right": "observation.tactile.right",
-    "tactile_left_background": "observation.tactile.left_background",
-    "tactile_right_background": "observation.tactile.right_background",
+    "tactile_left": vocabulary.TACTILE_LEFT,
+    "tactile_right": vocabulary.TACTILE_RIGHT,
+    "tactile_left_background": vocabulary.background_key(vocabulary.TACTILE_LEFT),
+    "tactile_right_background": vocabulary.background_key(vocabulary.TACTILE_RIGHT),
 }
 AUDIO_KEYS: dict[str, str] = {
-    "audio_waveform": "observation.audio.waveform",
-    "audio_valid": "observation.audio.valid",
+    "audio_waveform": vocabulary.AUDIO_WAVEFORM,
+    "audio_valid": vocabulary.AUDIO_VALID,
 }
 
 
