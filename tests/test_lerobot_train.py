@@ -159,3 +159,40 @@ def test_describe_command_matches_the_policy(trained_run, dataset_root):
         timeout=300,
     )
     assert bad.returncode != 0 and "sensors must be a non-empty subset" in bad.stderr
+
+
+def test_two_process_cpu_training_with_torchrun(backbone_dir, dataset_root, tmp_path):
+    # torchrun starts two lerobot-train processes; LeRobot's Accelerator joins them over gloo on CPU.
+    out = tmp_path / "ddp"
+    env = {
+        **os.environ,
+        "HF_HUB_OFFLINE": "1",
+        "USE_TF": "0",
+        "TOKENIZERS_PARALLELISM": "false",
+        "OMP_NUM_THREADS": "1",
+    }
+    torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2"]
+    args = [
+        "--policy.type=fuse",
+        f"--policy.backbone_path={backbone_dir}",
+        "--dataset.repo_id=local/fuse_tiny",
+        f"--dataset.root={dataset_root}",
+        "--policy.push_to_hub=false",
+        "--policy.device=cpu",
+        "--steps=2",
+        "--batch_size=2",
+        "--save_freq=2",
+        "--log_freq=1",
+        "--num_workers=0",
+        "--wandb.enable=false",
+        f"--output_dir={out}",
+        *cpu_policy_flags(),
+    ]
+    result = subprocess.run(
+        [*torchrun, LEROBOT_TRAIN, *args], capture_output=True, text=True, env=env, timeout=400
+    )
+    output = result.stdout + result.stderr
+    assert result.returncode == 0, output[-4000:]
+    assert "Effective batch size: 2 x 2 = 4" in output, output[-4000:]
+    assert "loss_contrastive:" in output
+    assert (out / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()

@@ -49,7 +49,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument(
         "--print-command", action="store_true", help="print the equivalent lerobot-train command"
     )
-    train.add_argument("--config-dir", default=None, help="recipes folder (default: the checkout's configs/)")
+    train.add_argument("--config-dir", default=None, help="recipes folder (default: the configs shipped with the package)")
     train.set_defaults(func=_train)
 
     from lerobot_fuse.recipes.stages import STAGE_NAMES
@@ -72,6 +72,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     reproduce.add_argument("--force", action="store_true", help="rerun the chosen stages even if done")
     reproduce.add_argument(
-        "--config-dir", default=None, help="recipes folder (default: the checkout's configs/)"
+        "--config-dir", default=None, help="recipes folder (default: the configs shipped with the package)"
     )
     reproduce.set_defaults(func=_reproduce)
