@@ -22,13 +22,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
 
-    from lerobot_fuse.language import COMMAND_INDEX
-    from lerobot_fuse.recipes.evaluation import _load, _policy_input
+    from lerobot_fuse.policy.loading import load_policy_and_processors
+    from lerobot_fuse.recipes.evaluation import _policy_input
     from lerobot_fuse.sim.env import FuseSimEnv
     from lerobot_fuse.sim.env_config import FuseSimEnvConfig
     from lerobot_fuse.sim.expert import ScriptedExpert
+    from lerobot_fuse.vocabulary import COMMAND_INDEX
 
-    policy, preprocessor, _ = _load(args.policy)
+    policy, preprocessor, _ = load_policy_and_processors(args.policy)
     env = FuseSimEnv(task=args.task)
     env_preprocessor, _ = FuseSimEnvConfig(task=args.task).get_env_processors()
     expert = ScriptedExpert(seed=args.seed)
