@@ -49,7 +49,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument(
         "--print-command", action="store_true", help="print the equivalent lerobot-train command"
     )
-    train.add_argument("--config-dir", default=None, help="recipes folder (default: the configs shipped with the package)")
+    train.add_argument(
+        "--config-dir", default=None, help="recipes folder (default: the configs shipped with the package)"
+    )
     train.set_defaults(func=_train)
 
     from lerobot_fuse.recipes.stages import STAGE_NAMES
