@@ -10,7 +10,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from lerobot_fuse import resources
+from lerobot_fuse.vocabulary import AUDIO_VALID, NUM_COMMANDS, OBS_AUDIO
+
 from .tfds_build import FeatureSpec, TfdsBuild
+
+DEFAULT_MAPPING = "widowx"
 
 ENTRY_TYPES = ("camera", "tactile", "float", "waveform")
 STORAGES = ("image", "video")
@@ -21,8 +26,8 @@ class MappingError(ValueError):
 
 
 def default_config_dir() -> Path:
-    """The repository's `configs/convert` directory (the package is installed from the repository)."""
-    return Path(__file__).resolve().parents[3] / "configs" / "convert"
+    """The shipped `configs/convert` folder (package data of `lerobot_fuse.configs.convert`)."""
+    return resources.config_dir("convert")
 
 
 def load_mapping(mapping_file: str | Path | None = None, overrides: list[str] | None = None) -> dict:
@@ -40,16 +45,18 @@ def load_mapping(mapping_file: str | Path | None = None, overrides: list[str] | 
     Raises:
         MappingError: When the file does not exist or an override does not apply.
     """
-    from hydra import compose, initialize_config_dir
+    from hydra import compose
     from hydra.errors import HydraException
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
-    path = Path(mapping_file) if mapping_file else default_config_dir() / "widowx.yaml"
+    path = Path(mapping_file) if mapping_file else default_config_dir() / f"{DEFAULT_MAPPING}.yaml"
     if not path.is_file():
         raise MappingError(f"mapping file {path} does not exist")
+    # The default mapping is searched as pkg://lerobot_fuse.configs.convert, a user's file in its folder.
+    folder = path.resolve().parent if mapping_file else None
     try:
-        with initialize_config_dir(config_dir=str(path.resolve().parent), version_base=None):
+        with resources.hydra_context(folder, group="convert", version_base=None):
             config = compose(config_name=path.stem, overrides=list(overrides or []))
     except (HydraException, OmegaConfBaseException) as err:
         raise MappingError(f"mapping {path} with overrides {list(overrides or [])}: {err}") from err
@@ -231,14 +238,14 @@ def resolve_plan(mapping: dict, build: TfdsBuild) -> Plan:
             f"{build.path}/features.json, found {specs[instruction].python_class if instruction in specs else 'nothing'}"
         )
     command_keys = None
-    rephrasing_keys: list[list[str]] = [[] for _ in range(9)]
+    rephrasing_keys: list[list[str]] = [[] for _ in range(NUM_COMMANDS)]
     pattern = language.get("commands")
     if pattern:
-        keys = [pattern.format(i=i) for i in range(9)]
+        keys = [pattern.format(i=i) for i in range(NUM_COMMANDS)]
         if all(k in specs for k in keys):
             command_keys = keys
             rpattern = language.get("rephrasings")
-            for i in range(9):
+            for i in range(NUM_COMMANDS):
                 j = 0
                 while rpattern and rpattern.format(i=i, j=j) in specs:
                     rephrasing_keys[i].append(rpattern.format(i=i, j=j))
@@ -247,7 +254,7 @@ def resolve_plan(mapping: dict, build: TfdsBuild) -> Plan:
     if valid_source and valid_source not in specs:
         absent.append(f"audio.valid_source ({valid_source})")
         valid_source = None
-    has_audio = any(e.feature is not None and e.target.startswith("observation.audio.") for e in entries)
+    has_audio = any(e.feature is not None and e.target.startswith(f"{OBS_AUDIO}.") for e in entries)
 
     used = {e.source for e in entries} | {instruction} | set(command_keys or [])
     used |= {k for keys in rephrasing_keys for k in keys}
@@ -262,7 +269,7 @@ def resolve_plan(mapping: dict, build: TfdsBuild) -> Plan:
         entries=entries,
         instruction=instruction,
         valid_source=valid_source,
-        valid_target=audio.get("valid_target", "observation.audio.valid"),
+        valid_target=audio.get("valid_target", AUDIO_VALID),
         command_keys=command_keys,
         rephrasing_keys=rephrasing_keys,
         attributes=language.get("attributes"),

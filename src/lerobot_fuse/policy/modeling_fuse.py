@@ -23,14 +23,22 @@ from lerobot_fuse.attention import Role, TokenGroup
 from lerobot_fuse.backbones import make_backbone
 from lerobot_fuse.contrastive import ContrastiveHead, text_identity
 from lerobot_fuse.encoders import AudioEncoder, TactileEncoder
-from lerobot_fuse.generative import COMBINATIONS, DescriptionDecoder, combination_index
-from lerobot_fuse.language import COMMAND_INDEX
+from lerobot_fuse.generative import DescriptionDecoder, combination_index
 from lerobot_fuse.policy.configuration_fuse import FuseConfig
-from lerobot_fuse.policy.processor_fuse import COMMAND_MASK, COMMAND_TOKENS, COMMAND_VALID
+from lerobot_fuse.policy.input_checks import check_finite
 from lerobot_fuse.readouts import AttentionPooling, LanguageReadouts
-
-# The 8 instruction types of the contrastive loss: every command but the unused index 1.
-CONTRASTIVE_COMMANDS = [0, 2, 3, 4, 5, 6, 7, 8]
+from lerobot_fuse.vocabulary import (
+    AUDIO,
+    COMBINATIONS,
+    COMMAND_INDEX,
+    COMMAND_MASK,
+    COMMAND_TOKENS,
+    COMMAND_VALID,
+    CONTRASTIVE_COMMANDS,
+    MODALITIES,
+    TACTILE,
+    VISUAL,
+)
 
 
 def _require(batch: dict[str, Tensor], key: str, what: str) -> Tensor:
@@ -46,8 +54,7 @@ def _check_sensor(key: str, x: Tensor, expected: tuple[int, ...]) -> None:
         )
     if not x.is_floating_point():
         raise ValueError(f"'{key}': expected a float tensor, found {x.dtype}")
-    if not torch.isfinite(x).all():
-        raise ValueError(f"'{key}' contains NaN or inf values")
+    check_finite(key, x)  # the preprocessor checked the raw inputs; this guards batches built by hand
 
 
 class FuseModel(nn.Module):
@@ -119,7 +126,7 @@ class FuseModel(nn.Module):
                     _check_sensor(key, image, (3, size, size))
                     frames.append(image)
                     present.append(torch.ones(batch_size, dtype=torch.bool, device=device))
-                elif "tactile" in config.optional_sensors:
+                elif TACTILE in config.optional_sensors:
                     frames.append(torch.zeros(batch_size, 3, size, size, device=device))
                     present.append(torch.zeros(batch_size, dtype=torch.bool, device=device))
                 else:
@@ -128,7 +135,7 @@ class FuseModel(nn.Module):
                     )
             tokens = self.tactile_encoder(torch.stack(frames, dim=1))
             mask = torch.stack(present, dim=1).repeat_interleave(config.tactile_tokens_per_sensor, dim=1)
-            groups["tactile"] = TokenGroup("tactile", Role.CONTEXT, tokens, mask)
+            groups[TACTILE] = TokenGroup(TACTILE, Role.CONTEXT, tokens, mask)
         if self.audio_encoder is not None:
             key = config.audio_mel_key
             expected = (config.audio_n_mels, config.audio_frames)
@@ -139,7 +146,7 @@ class FuseModel(nn.Module):
                 if config.audio_valid_key in batch:
                     valid = batch[config.audio_valid_key].reshape(batch_size, -1)[:, -1]
                     present = present & (valid > 0.5)
-            elif "audio" in config.optional_sensors:
+            elif AUDIO in config.optional_sensors:
                 mel = torch.full((batch_size, *expected), -1.0, device=device)
                 present = torch.zeros(batch_size, dtype=torch.bool, device=device)
             else:
@@ -150,8 +157,8 @@ class FuseModel(nn.Module):
                     f"from '{config.audio_waveform_key}'",
                 )
             tokens = self.audio_encoder(mel)
-            groups["audio"] = TokenGroup(
-                "audio", Role.CONTEXT, tokens, present[:, None].expand(-1, tokens.shape[1])
+            groups[AUDIO] = TokenGroup(
+                AUDIO, Role.CONTEXT, tokens, present[:, None].expand(-1, tokens.shape[1])
             )
         return groups
 
@@ -183,7 +190,7 @@ class FuseModel(nn.Module):
         batch_size = state.tokens.shape[0]
         readouts = self.readouts.group(batch_size)
         merged = []
-        named = [("visual", g) for g in cameras] + list(sensors.items()) + [(None, state), (None, readouts)]
+        named = [(VISUAL, g) for g in cameras] + list(sensors.items()) + [(None, state), (None, readouts)]
         for sensor, group in named:
             masks = [group.mask & (sensor is None or sensor in shown) for shown in passes]
             merged.append(
@@ -208,22 +215,22 @@ class FuseModel(nn.Module):
         combos = list(COMBINATIONS)
         if config.generative_combinations_per_step < len(combos):
             combos = self._rng.sample(combos, config.generative_combinations_per_step)
-        everything = frozenset(("visual", "tactile", "audio"))
+        everything = frozenset(MODALITIES)
         passes = ([everything] if config.lambda_ > 0 else []) + (combos if config.beta > 0 else [])
         outputs = self.readout_outputs(cameras, sensors, state, passes)
         zero = outputs.sum() * 0.0
         contrastive, generative = zero, zero
         if config.lambda_ > 0:
             observation = self.contrastive.embed_observation(outputs[0])
-            command_tokens = tokens[:, CONTRASTIVE_COMMANDS]
+            command_tokens = tokens[:, list(CONTRASTIVE_COMMANDS)]
             features = self.backbone.text_features(command_tokens.flatten(0, 1))
             language = self.contrastive.embed_language(
-                features, token_mask[:, CONTRASTIVE_COMMANDS].flatten(0, 1)
+                features, token_mask[:, list(CONTRASTIVE_COMMANDS)].flatten(0, 1)
             )
             language = language.reshape(*command_tokens.shape[:2], -1)
-            text_ids = text_identity(command_tokens, token_mask[:, CONTRASTIVE_COMMANDS])
+            text_ids = text_identity(command_tokens, token_mask[:, list(CONTRASTIVE_COMMANDS)])
             contrastive = self.contrastive.loss(
-                observation, language, valid[:, CONTRASTIVE_COMMANDS], text_ids
+                observation, language, valid[:, list(CONTRASTIVE_COMMANDS)], text_ids
             )
         if config.beta > 0:
             generative_outputs = outputs[1:] if config.lambda_ > 0 else outputs
@@ -277,11 +284,13 @@ class FusePolicy(PreTrainedPolicy):
     config_class = FuseConfig
     name = "fuse"
 
-    def __init__(self, config: FuseConfig, **kwargs):
+    def __init__(self, config: FuseConfig, *, weights_from_checkpoint: bool = False, **kwargs):
         """Builds the model and, when `config.load_backbone_weights`, loads the backbone checkpoint.
 
         Args:
             config: The FuSe config.
+            weights_from_checkpoint: The caller loads a FuSe checkpoint's weights next (set by
+                `from_pretrained`), so the backbone checkpoint is not read.
             **kwargs: `dataset_stats` and `dataset_meta` passed by LeRobot's factory (the processors
                 normalise and read the language table; `dataset_meta` only names the sensor-file features).
         """
@@ -292,7 +301,7 @@ class FusePolicy(PreTrainedPolicy):
         config.validate_features()
         self.config = config
         self.model = FuseModel(config)
-        if config.load_backbone_weights and not getattr(config, "_loading_checkpoint", False):
+        if config.load_backbone_weights and not weights_from_checkpoint:
             self._load_backbone()
         self.reset()
 
@@ -313,30 +322,33 @@ class FusePolicy(PreTrainedPolicy):
         self.backbone_load_report = report
 
     @classmethod
-    def from_pretrained(cls, pretrained_name_or_path, *, config: FuseConfig | None = None, **kwargs):
-        """Loads a FuSe checkpoint; its weights include the backbone's, so the backbone is not reloaded."""
-        if config is None:
-            config = FuseConfig.from_pretrained(
-                pretrained_name_or_path,
-                **{
-                    k: kwargs[k]
-                    for k in (
-                        "force_download",
-                        "resume_download",
-                        "proxies",
-                        "token",
-                        "cache_dir",
-                        "local_files_only",
-                        "revision",
-                    )
-                    if k in kwargs
-                },
-            )
-        config._loading_checkpoint = True
-        try:
-            return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
-        finally:
-            config._loading_checkpoint = False
+    def from_pretrained(cls, pretrained_name_or_path, **kwargs):
+        """Loads a FuSe checkpoint (see `PreTrainedPolicy.from_pretrained` for the arguments).
+
+        The checkpoint's weights include the backbone's, so the backbone checkpoint is not read:
+        LeRobot's `from_pretrained` hands keyword arguments it does not know to the constructor
+        (``cls(config, **kwargs)``), and `PreTrainedConfig.from_pretrained` ignores them.
+        """
+        return super().from_pretrained(pretrained_name_or_path, weights_from_checkpoint=True, **kwargs)
+
+    def generate_model_card(
+        self,
+        dataset_repo_id: str,
+        model_type: str,
+        license: str | None,
+        tags: list[str] | None,
+        cfg=None,
+        dataset_meta=None,
+    ):
+        """FuSe's Hub card (backbone as `base_model`, sensors, losses, data set, how to describe).
+
+        The hook LeRobot's `push_model_to_hub` calls; validated against the Hub's schema as LeRobot does.
+        """
+        from lerobot_fuse.policy.model_card import fuse_model_card
+
+        card = fuse_model_card(self, dataset_repo_id, license, tags, cfg=cfg, dataset_meta=dataset_meta)
+        card.validate()
+        return card
 
     def get_optim_params(self):
         return [p for p in self.parameters() if p.requires_grad]

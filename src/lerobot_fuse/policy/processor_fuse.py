@@ -1,7 +1,8 @@
 """Pre- and post-processing pipelines of the FuSe policy, and FuSe's own processor steps.
 
 Preprocessing: rename, batch dim, sensor files (tactile and audio of a data set in the sensor-file
-layout), FuSe language (instruction sampling and the modal commands), newline,
+layout), input checks (`input_checks.py`), FuSe language (instruction sampling and the modal commands),
+newline,
 tokenisation of the instruction, device, normalisation of state and action only, tactile background
 subtraction and resize, audio waveform to log-mel. Postprocessing: unnormalise, to CPU.
 """
@@ -31,12 +32,17 @@ from torch import Tensor
 from lerobot_fuse.encoders import LogMelSpectrogram, background_subtract
 from lerobot_fuse.language import LanguageTable, sample_instruction
 from lerobot_fuse.policy.configuration_fuse import FuseConfig
+from lerobot_fuse.policy.input_checks import check_finite as _check_finite
+from lerobot_fuse.policy.input_checks import input_check_step
 from lerobot_fuse.sensor_files import FuseSensorFilesProcessorStep
-
-COMMAND_TOKENS = "observation.language.fuse_command_tokens"
-COMMAND_MASK = "observation.language.fuse_command_attention_mask"
-COMMAND_VALID = "observation.language.fuse_command_valid"
-COMMAND_INDEX_KEY = "observation.language.fuse_instruction_index"
+from lerobot_fuse.vocabulary import (
+    AUDIO_MEL,
+    AUDIO_WAVEFORM,
+    COMMAND_INDEX_KEY,
+    COMMAND_MASK,
+    COMMAND_TOKENS,
+    COMMAND_VALID,
+)
 
 
 def _last_frame(x: Tensor, ndim: int) -> Tensor:
@@ -48,11 +54,6 @@ def _last_frame(x: Tensor, ndim: int) -> Tensor:
     if x.ndim == ndim + 1:
         return x[:, -1]
     return x.unsqueeze(0) if x.ndim == ndim - 1 else x
-
-
-def _check_finite(key: str, x: Tensor) -> None:
-    if not torch.isfinite(x).all():
-        raise ValueError(f"'{key}' contains NaN or inf values")
 
 
 @ProcessorStepRegistry.register(name="fuse_language_processor")
@@ -224,8 +225,8 @@ class FuseTactileProcessorStep(ProcessorStep):
 class FuseAudioProcessorStep(ProcessorStep):
     """Turns the trailing waveform window into a log-mel spectrogram at `mel_key` (or checks a given one)."""
 
-    waveform_key: str = "observation.audio.waveform"
-    mel_key: str = "observation.audio.mel"
+    waveform_key: str = AUDIO_WAVEFORM
+    mel_key: str = AUDIO_MEL
     sample_rate: int = 44_100
     n_fft: int = 2048
     hop_length: int | None = None
@@ -282,12 +283,30 @@ class FuseAudioProcessorStep(ProcessorStep):
         return features
 
 
-def load_language_table(config: FuseConfig) -> LanguageTable:
-    """The language table named by the config, else the one of the data set being trained on."""
+def training_dataset_root(config: FuseConfig, dataset_meta: Any | None = None) -> str | None:
+    """Root of the data set being trained on (None when acting or when no data set is known)."""
+    meta = dataset_meta
+    if meta is None:
+        # lerobot-train 0.6.1 passes `dataset_meta` to a processor factory only when it trains a reward
+        # model (lerobot_train.py: `if cfg.is_reward_model_training`); for a policy the one route to the
+        # data set is the attribute `make_policy` sets on the config just before. LeRobot's own GR00T
+        # factory falls back the same way. No public route exists; drop this once LeRobot passes it.
+        meta = getattr(config, "_runtime_dataset_meta", None)
+    root = getattr(meta, "root", None)
+    return None if root is None else str(root)
+
+
+def load_language_table(config: FuseConfig, dataset_meta: Any | None = None) -> LanguageTable:
+    """The language table named by the config, else the one of the data set being trained on.
+
+    Args:
+        config: The FuSe config (`language_table_path` wins).
+        dataset_meta: The training data set's `LeRobotDatasetMetadata`; its ``root`` holds
+            ``meta/fuse_language.json``.
+    """
     if config.language_table_path:
         return LanguageTable.load(config.language_table_path)
-    meta = getattr(config, "_runtime_dataset_meta", None)
-    table = LanguageTable.from_dataset_root(getattr(meta, "root", None))
+    table = LanguageTable.from_dataset_root(training_dataset_root(config, dataset_meta))
     if not len(table):
         logging.warning(
             "No FuSe language table (meta/fuse_language.json) found: every modal command falls back to the "
@@ -299,6 +318,7 @@ def load_language_table(config: FuseConfig) -> LanguageTable:
 def make_fuse_pre_post_processors(
     config: FuseConfig,
     dataset_stats: dict[str, dict[str, Tensor]] | None = None,
+    dataset_meta: Any | None = None,
 ) -> tuple[
     PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
     PolicyProcessorPipeline[PolicyAction, PolicyAction],
@@ -308,10 +328,12 @@ def make_fuse_pre_post_processors(
     Args:
         config: The FuSe config (its features routed, see `FuseConfig.validate_features`).
         dataset_stats: Statistics for normalising state and action.
+        dataset_meta: The training data set's metadata (LeRobot's factory passes it to factories that
+            declare it); its language table is saved with the preprocessor.
     """
     from lerobot_fuse.backbones import tokenizer_name
 
-    dataset_root = getattr(getattr(config, "_runtime_dataset_meta", None), "root", None)
+    dataset_root = training_dataset_root(config, dataset_meta)
     config.add_sensor_file_features(dataset_root)
     if any(key in config.input_features for key in config.sensor_keys):
         config.validate_features()
@@ -320,9 +342,10 @@ def make_fuse_pre_post_processors(
     input_steps = [
         steps.rename_observations,
         steps.add_batch_dim,
-        FuseSensorFilesProcessorStep(root=None if dataset_root is None else str(dataset_root)),
+        FuseSensorFilesProcessorStep(root=dataset_root),
+        input_check_step(config),  # non-finite values and a bad microphone flag, named by key
         FuseLanguageProcessorStep(
-            language_table=load_language_table(config).to_dict(),
+            language_table=load_language_table(config, dataset_meta).to_dict(),
             tokenizer_name=tokenizer,
             max_length=config.max_description_length,
             rephrase_prob=config.rephrase_prob,
