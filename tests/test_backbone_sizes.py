@@ -24,7 +24,9 @@ def cpu_backbone(tmp_path_factory):
     return make_tiny_backbone(tmp_path_factory.mktemp("cpu_backbone"), size="cpu")
 
 
-@pytest.mark.parametrize(("size", "tokens", "low", "high"), [("tiny", 4, 0.2e6, 0.8e6), ("cpu", 64, 1.0e6, 2.0e6)])
+@pytest.mark.parametrize(
+    ("size", "tokens", "low", "high"), [("tiny", 4, 0.2e6, 0.8e6), ("cpu", 64, 1.0e6, 2.0e6)]
+)
 def test_size_gives_its_image_tokens_per_camera_and_parameter_count(size, tokens, low, high, tmp_path):
     directory = make_tiny_backbone(tmp_path / size, size=size)
     policy = _load(directory)

@@ -3,8 +3,11 @@
 The directory holds a LeRobot SmolVLA policy checkpoint (``config.json``, ``model.safetensors``) and, in
 ``vlm/``, the SmolVLM it points at (config, a byte-level BPE tokenizer trained here with `tokenizers`, the
 image and video processors), everything written by the libraries' own ``save_pretrained``. ``--size tiny``
-trains and acts on a CPU; ``--size base`` has the architecture of ``lerobot/smolvla_base`` (its published
-config values, random weights) for realistic benchmarks.
+trains and acts on a CPU (the tests); ``--size cpu`` is the CPU reproduction's, with image tokens fine
+enough to tell `fuse_sim` objects apart; ``--size base`` has the architecture of ``lerobot/smolvla_base``
+(its published config values, random weights) for realistic benchmarks. ``--grounding-steps N`` then
+pretrains the VLM on simulator images (``lerobot_fuse.vlm_grounding``), so that, like a real VLM, it
+knows what the instructions' words look like.
 """
 
 from __future__ import annotations
@@ -224,7 +227,9 @@ def make_tiny_backbone(out_dir: str | Path, size: str = "tiny", seed: int = 0) -
 
     Args:
         out_dir: Directory to create. The policy checkpoint goes at its top level, the VLM in `vlm/`.
-        size: "tiny" (about 0.5M parameters, CPU) or "base" (the `lerobot/smolvla_base` architecture).
+        size: "tiny" (about 0.5M parameters, 4 image tokens per camera: the test suite's), "cpu" (1.4M
+            parameters, 64 image tokens per camera: the CPU reproduction's) or "base" (the
+            `lerobot/smolvla_base` architecture).
         seed: Seed of the random initialisation.
 
     Returns:
@@ -269,4 +274,20 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("out_dir", type=Path)
     parser.add_argument("--size", choices=sorted(SIZES), default="tiny")
     parser.add_argument("--seed", type=int, default=0)
-    parser.set_defaults(func=lambda args: make_tiny_backbone(args.out_dir, args.size, args.seed) and 0)
+    parser.add_argument(
+        "--grounding-steps",
+        type=int,
+        default=0,
+        help="then pretrain the VLM to point at named objects in fuse_sim scenes for this many steps "
+        "(the stand-in for a VLM's image-text pretraining; see lerobot_fuse.vlm_grounding)",
+    )
+    parser.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    make_tiny_backbone(args.out_dir, args.size, args.seed)
+    if args.grounding_steps > 0:
+        from lerobot_fuse.vlm_grounding import pretrain_grounding
+
+        pretrain_grounding(args.out_dir, steps=args.grounding_steps, seed=args.seed)
+    return 0

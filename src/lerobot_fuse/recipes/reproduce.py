@@ -168,15 +168,25 @@ def stage_record_vision(run: Run) -> None:
 def stage_pretrain(run: Run) -> None:
     from lerobot_fuse.recipes.runners import run_train
 
-    if run.scale.backbone == "tiny":
+    if run.scale.backbone in ("tiny", "cpu"):
         from lerobot_fuse.tiny_backbone import make_tiny_backbone
 
         if not (run.backbone / "config.json").is_file():
-            make_tiny_backbone(run.backbone)
+            # Built aside and moved in place when complete, so an interrupted grounding is redone.
+            partial = run.backbone.with_name(run.backbone.name + ".partial")
+            shutil.rmtree(partial, ignore_errors=True)
+            make_tiny_backbone(partial, size=run.scale.backbone)
+            if run.scale.grounding_steps:
+                from lerobot_fuse.vlm_grounding import pretrain_grounding
+
+                pretrain_grounding(partial, steps=run.scale.grounding_steps, progress=False)
+            shutil.rmtree(run.backbone, ignore_errors=True)
+            partial.rename(run.backbone)
         overrides = [
             "experiment=pretrain_backbone",
-            "backbone=tiny",
+            f"backbone={run.scale.backbone}",
             f"recipe.backbone.path={run.backbone}",
+            f"recipe.backbone.load_vlm_weights={str(run.scale.grounding_steps > 0).lower()}",
         ]
     else:
         # From the published SmolVLA: vision-only finetuning on the simulator's scenes.

@@ -20,8 +20,10 @@ class Scale:
         eval_episodes: Episodes per evaluation setting and condition.
         eval_batch_size: Parallel simulator copies of one evaluation.
         two_stage_episodes: Episodes of the two-stage (press, describe, re-prompt) task per condition.
-        backbone: Recipe backbone the pretraining builds on ("tiny": `make-tiny-backbone`'s architecture,
-            random weights; "smolvla_base": the published checkpoint).
+        backbone: Recipe backbone the pretraining builds on ("tiny" or "cpu": `make-tiny-backbone`'s
+            architecture of that size; "smolvla_base": the published checkpoint).
+        grounding_steps: Steps of VLM grounding pretraining on simulator images before the
+            behaviour-cloning pretraining (`lerobot_fuse.vlm_grounding`; 0: a random VLM).
         model_size: Recipe `model_size` of the FuSe encoders and heads.
         camera_size: Simulator camera side (the tiny VLM sees 64x64 images).
         warmup_steps: Learning-rate warmup of every run (the paper's 2k is longer than small runs).
@@ -43,6 +45,7 @@ class Scale:
     eval_batch_size: int
     two_stage_episodes: int
     backbone: str = "tiny"
+    grounding_steps: int = 0
     model_size: str = "tiny"
     camera_size: int = 64
     warmup_steps: int = 2000
@@ -60,6 +63,7 @@ SCALES: dict[str, Scale] = {
         multi_episodes=1,
         describe_episodes=1,
         pretrain_steps=2,
+        grounding_steps=2,
         train_steps=2,
         batch_size=2,
         eval_episodes=1,
