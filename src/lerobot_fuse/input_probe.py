@@ -92,23 +92,14 @@ def probe_inputs(
         {"recorded": loss, "<group>": loss with that group swapped, ...}.
     """
     import torch
-    from lerobot.configs import PreTrainedConfig
     from lerobot.datasets.factory import resolve_delta_timestamps
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
-    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
+    from lerobot_fuse.policy.loading import load_policy_and_processors
     from lerobot_fuse.sensor_files import load_frame
 
-    config = PreTrainedConfig.from_pretrained(policy_path)
-    config.device = device
-    policy = get_policy_class(config.type).from_pretrained(policy_path, config=config)
-    policy.to(device)
-    policy.eval()  # no dropout; the loss path is the same as in training
-    preprocessor, _ = make_pre_post_processors(
-        policy.config,
-        pretrained_path=str(policy_path),
-        preprocessor_overrides={"device_processor": {"device": device}},
-    )
+    # Eval mode: no dropout; the loss path is the one of training.
+    policy, preprocessor, _ = load_policy_and_processors(policy_path, device)
     meta = LeRobotDatasetMetadata(repo_id, root=dataset_root)
     dataset = LeRobotDataset(
         repo_id, root=dataset_root, delta_timestamps=resolve_delta_timestamps(policy.config, meta)

@@ -1,4 +1,4 @@
-"""Loading a FuSe checkpoint with the processors saved beside it (local directory or Hub id)."""
+"""Loading a policy checkpoint with the processors saved beside it (local directory or Hub id)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from pathlib import Path
 
 
 def load_policy_and_processors(pretrained: str | Path, device: str = "cpu"):
-    """A FuSe policy in eval mode on `device`, with its saved preprocessor and postprocessor.
+    """A policy (FuSe, or any LeRobot type) in eval mode on `device`, with its saved processors.
 
     The processors come from the checkpoint (`make_pre_post_processors(pretrained_path=...)`), so they
     hold the training data set's statistics and language table; the preprocessor's device step is set
@@ -19,11 +19,12 @@ def load_policy_and_processors(pretrained: str | Path, device: str = "cpu"):
     Returns:
         (policy, preprocessor, postprocessor).
     """
-    from lerobot.policies.factory import make_pre_post_processors
+    from lerobot.configs import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
-    from lerobot_fuse.policy.modeling_fuse import FusePolicy
+    import lerobot_fuse.policy  # noqa: F401  (registers `fuse` with LeRobot)
 
-    policy = FusePolicy.from_pretrained(pretrained)
+    policy = get_policy_class(PreTrainedConfig.from_pretrained(pretrained).type).from_pretrained(pretrained)
     policy.to(device)
     policy.eval()
     preprocessor, postprocessor = make_pre_post_processors(
