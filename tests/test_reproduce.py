@@ -12,9 +12,10 @@ from pathlib import Path
 import pytest
 
 from lerobot_fuse.recipes.evaluation import two_stage_summary
-from lerobot_fuse.recipes.reproduce import CONDITIONS, EVAL_SETTINGS, reproduce
+from lerobot_fuse.recipes.reproduce import CONDITIONS, EVAL_SETTINGS, TRAIN_TASKS, reproduce
 from lerobot_fuse.recipes.results import collect, episode_outcomes, wilson_interval, write_markdown
 from lerobot_fuse.recipes.stages import STAGE_NAMES
+from lerobot_fuse.sensor_files import SensorFiles
 
 LEROBOT_FUSE = str(Path(sys.executable).with_name("lerobot-fuse"))
 
@@ -53,6 +54,13 @@ def test_every_stage_ran_and_left_its_outputs(tiny_run):
     assert policies["scratch"]["load_backbone_weights"] is False
     assert policies["fuse"]["backbone_path"].endswith("train/pretrain/checkpoints/last/pretrained_model")
     assert "observation.tactile.left" in policies["fuse"]["sensor_features"]
+    # The merged multisensory set keeps its tactile and audio files (aggregate_with_sensor_files).
+    merged = SensorFiles(tiny_run / "data/multisensory")
+    assert "observation.tactile.left" in merged.features and "observation.audio.waveform" in merged.features
+    total = json.loads((tiny_run / "data/multisensory/meta/info.json").read_text())["total_episodes"]
+    assert total >= len(TRAIN_TASKS)
+    for episode in range(total):  # every episode's files exist with its renumbered length
+        assert merged.frame(episode, merged.episode_length(episode) - 1)
     language = json.loads((tiny_run / "data/multisensory/meta/fuse_language.json").read_text())
     tasks = language["instructions"]
     assert any(t.startswith("Push the") for t in tasks) and any(t.startswith("Grab the") for t in tasks)

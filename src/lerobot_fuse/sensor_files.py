@@ -334,6 +334,127 @@ def convert_to_sensor_files(
     return output
 
 
+def aggregate_with_sensor_files(
+    repo_ids: list[str],
+    roots: list[str | Path],
+    aggr_repo_id: str,
+    aggr_root: str | Path,
+    **aggregate_kwargs,
+) -> Path:
+    """LeRobot's `aggregate_datasets`, then the sensor files renumbered to the aggregated episodes.
+
+    LeRobot's tool merges rows, videos, statistics and episode metadata but knows nothing of
+    ``sensors/`` and ``meta/fuse_sensors.json``. This runs it unchanged and then copies each input's
+    sensor files to the episode index the aggregated ``meta/episodes`` gives that episode: the
+    aggregated episodes, in data order, are matched to the inputs' episodes in input order and data
+    order, and each pair must agree in length and tasks. Inputs with no sensor files (vision-only, or
+    the row layout) aggregate exactly as with `aggregate_datasets` alone; inputs that mix the two
+    layouts are refused before anything is written.
+
+    Args:
+        repo_ids: Repo ids of the inputs (as `aggregate_datasets` takes them).
+        roots: Roots of the inputs, one per repo id.
+        aggr_repo_id: Repo id of the aggregated data set.
+        aggr_root: Root of the aggregated data set (must not exist; LeRobot creates it).
+        **aggregate_kwargs: Further `aggregate_datasets` arguments (file sizes, chunk size, ...).
+
+    Returns:
+        The aggregated root.
+
+    Raises:
+        ValueError: The inputs mix layouts, their sensor features or fps differ, or the aggregated
+            episodes do not match the inputs'.
+    """
+    from lerobot.datasets.aggregate import aggregate_datasets
+
+    roots = [Path(r) for r in roots]
+    aggr_root = Path(aggr_root)
+    if len(roots) != len(repo_ids):
+        raise ValueError(
+            f"aggregate_with_sensor_files: {len(repo_ids)} repo ids but {len(roots)} roots; expected one each"
+        )
+    sources = _sensor_sources(roots)
+    aggregate_datasets(list(repo_ids), aggr_repo_id, roots=roots, aggr_root=aggr_root, **aggregate_kwargs)
+    if not sources:
+        return aggr_root
+    first = sources[0]
+    SensorFiles.write_meta(aggr_root, first.features, first.fps)
+    target = SensorFiles(aggr_root)
+    for (source, episode), destination in _episode_mapping(roots, aggr_root):
+        for key in target.features:
+            src = source.path(key, episode)
+            if not src.is_file():
+                raise SensorFileError(f"{src}: sensor file of '{key}' for episode {episode} is missing")
+            dst = target.path(key, destination)
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(src, dst)
+    return aggr_root
+
+
+def _sensor_sources(roots: list[Path]) -> list[SensorFiles]:
+    """The inputs' `SensorFiles` (empty when none has any); errors on mixed layouts or differing specs."""
+    with_files = [root for root in roots if is_sensor_files_dataset(root)]
+    if not with_files:
+        return []
+    without = [root for root in roots if root not in with_files]
+    if without:
+        raise ValueError(
+            f"aggregate_with_sensor_files: inputs mix layouts: {[str(r) for r in with_files]} keep tactile "
+            f"and audio in sensor files ({SENSORS_META_PATH}), {[str(r) for r in without]} have none; "
+            "convert the latter with `lerobot-fuse convert-layout` (or re-record) first"
+        )
+    sources = [SensorFiles(root) for root in roots]
+    first = sources[0]
+    for other in sources[1:]:
+        if other.fps != first.fps:
+            raise ValueError(
+                f"aggregate_with_sensor_files: {SENSORS_META_PATH} fps {first.fps} in {first.root}, "
+                f"{other.fps} in {other.root}"
+            )
+        for key in sorted(set(first.features) | set(other.features)):
+            ours, theirs = first.features.get(key), other.features.get(key)
+            if ours != theirs:
+                raise ValueError(
+                    f"aggregate_with_sensor_files: sensor feature '{key}' differs: {ours} in {first.root}, "
+                    f"{theirs} in {other.root}"
+                )
+    return sources
+
+
+def _episode_table(root: Path) -> list[dict]:
+    """``meta/episodes`` of `root` (episode index, length, tasks), in data order."""
+    import pyarrow.parquet as pq
+
+    rows: list[dict] = []
+    columns = ["episode_index", "length", "tasks", "dataset_from_index"]
+    for file in sorted((root / "meta" / "episodes").glob("*/*.parquet")):
+        table = pq.read_table(file, columns=columns).to_pydict()
+        rows += [dict(zip(columns, values, strict=True)) for values in zip(*table.values(), strict=True)]
+    return sorted(rows, key=lambda row: row["dataset_from_index"])
+
+
+def _episode_mapping(roots: list[Path], aggr_root: Path) -> list[tuple[tuple[SensorFiles, int], int]]:
+    """((input's files, input episode), aggregated episode) for every episode, read from ``meta/episodes``."""
+    inputs = [(SensorFiles(root), row) for root in roots for row in _episode_table(root)]
+    aggregated = _episode_table(aggr_root)
+    if len(aggregated) != len(inputs):
+        raise ValueError(
+            f"aggregate_with_sensor_files: {aggr_root}/meta/episodes has {len(aggregated)} episodes, "
+            f"the inputs {len(inputs)}"
+        )
+    mapping = []
+    for (files, source), target in zip(inputs, aggregated, strict=True):
+        if source["length"] != target["length"] or list(source["tasks"]) != list(target["tasks"]):
+            raise ValueError(
+                f"aggregate_with_sensor_files: aggregated episode {target['episode_index']} "
+                f"({target['length']} frames, tasks {list(target['tasks'])}) does not match episode "
+                f"{source['episode_index']} of {files.root} ({source['length']} frames, tasks "
+                f"{list(source['tasks'])})"
+            )
+        mapping.append(((files, int(source["episode_index"])), int(target["episode_index"])))
+    return mapping
+
+
 def default_sensor_keys(features: dict[str, dict]) -> list[str]:
     """The features the sensor-file layout moves out of the rows: tactile frames, audio waveform/mel.
 

@@ -128,15 +128,14 @@ def _record(
 
 
 def _merge(parts: list[tuple[str, Path]], repo_id: str, root: Path, with_language: bool) -> None:
-    """Aggregates per-task data sets into one with LeRobot's `aggregate_datasets` (+ the language tables)."""
-    from lerobot.datasets.aggregate import aggregate_datasets
-
+    """Aggregates per-task data sets (LeRobot's `aggregate_datasets` + sensor files + language tables)."""
     from lerobot_fuse.language import LANGUAGE_TABLE_PATH, LanguageTable
+    from lerobot_fuse.sensor_files import aggregate_with_sensor_files
     from lerobot_fuse.sim.recorder import merge_entry
 
     if root.exists():
         shutil.rmtree(root)
-    aggregate_datasets([r for r, _ in parts], repo_id, roots=[p for _, p in parts], aggr_root=root)
+    aggregate_with_sensor_files([r for r, _ in parts], [p for _, p in parts], repo_id, root)
     if with_language:
         entries: dict = {}
         for _, path in parts:
