@@ -3,13 +3,21 @@
 For each backbone size, both policies are built from the same backbone checkpoint with the same cameras,
 state, action chunk and batch. Timings are measured side by side in one process, interleaving the two
 policies repetition by repetition so machine load affects both alike; each FuSe figure is printed with
-its ratio to SmolVLA's. Peak memory of one training step is measured in a fresh child process per policy
+its ratio to SmolVLA's. On a CPU the process's CPU time is printed too: on a machine shared with other
+jobs it moves much less with their load than the wall-clock time does. Peak memory of one training step is measured in a fresh child process per policy
 (the step's activations, gradients and optimizer state: on CPU the peak resident size sampled every
 millisecond above the size before the step; on GPU `torch.cuda.max_memory_allocated` above the allocation before),
 since a process's peak cannot be reset.
 
+FuSe's training modes are compared in the same run: `--fuse-modes` lists them, each `LAYOUT:K` (the
+`auxiliary_pass_layout` and `generative_combinations_per_step`), or `default` (the config's defaults),
+`faithful` (packed:7, every combination every step) and `masked` (masked:7, the layout before issue 10:
+every auxiliary pass the whole prefix). The modes share one FuSe model (only the two fields change
+between steps), so they cost no extra memory and see the same weights' shapes.
+
 Usage:
-    .venv/bin/python benchmarks/bench_policy.py --sizes tiny base --encoders small paper --batch 2 --reps 3
+    .venv/bin/python benchmarks/bench_policy.py --sizes tiny base --encoders small paper --batch 2 --reps 3 \
+        --fuse-modes masked faithful default
 
 `--encoders small` uses the test suite's tiny tactile/audio encoders; `paper` the paper's ViT-S/16 at 224
 and ResNet-26 at 128x128 with 16 audio tokens and 24 readouts.
@@ -49,7 +57,18 @@ def _features(image_side: int):
     return features, {"action": PolicyFeature(FeatureType.ACTION, (7,))}
 
 
-def build(kind: str, backbone: Path, encoders: str, device: str):
+NAMED_MODES = {"faithful": "packed:7", "masked": "masked:7"}
+
+
+def mode_overrides(mode: str) -> dict:
+    """FuseConfig fields of a `--fuse-modes` entry."""
+    if mode == "default":
+        return {}
+    layout, _, combinations = NAMED_MODES.get(mode, mode).partition(":")
+    return {"auxiliary_pass_layout": layout, "generative_combinations_per_step": int(combinations)}
+
+
+def build(kind: str, backbone: Path, encoders: str, device: str, mode: str = "default"):
     """Returns (policy, preprocessor) for kind 'smolvla' or 'fuse'."""
     from lerobot.configs import PreTrainedConfig
     from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig  # registers "smolvla"
@@ -82,6 +101,7 @@ def build(kind: str, backbone: Path, encoders: str, device: str):
     overrides.update(audio_sample_rate=SAMPLE_RATE)
     if encoders == "small":
         overrides["tactile_size"] = 32
+    overrides.update(mode_overrides(mode))
     config = FuseConfig(
         backbone_path=str(backbone),
         device=device,
@@ -112,28 +132,30 @@ def _sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def train_step_time(policy, batch: dict, optimizer, device: str) -> float:
+def train_step_time(policy, batch: dict, optimizer, device: str) -> tuple[float, float]:
+    """(wall-clock, process CPU) seconds of one training step."""
     policy.train()
     _sync(device)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     optimizer.zero_grad()
     loss, _ = policy.forward(batch)
     loss.backward()
     optimizer.step()
     _sync(device)
-    return time.perf_counter() - start
+    return time.perf_counter() - start, time.process_time() - cpu
 
 
-def act_time(policy, observation: dict, device: str) -> float:
+def act_time(policy, observation: dict, device: str) -> tuple[float, float]:
+    """(wall-clock, process CPU) seconds of one chunk prediction."""
     # As in lerobot-eval: eval mode, no autograd (a train-mode call after a train step measured noise).
     policy.eval()
     policy.reset()
     _sync(device)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     with torch.no_grad():
         policy.select_action(observation)  # an empty queue: one full chunk prediction
     _sync(device)
-    return time.perf_counter() - start
+    return time.perf_counter() - start, time.process_time() - cpu
 
 
 class _RssSampler:
@@ -163,10 +185,12 @@ class _RssSampler:
         self._thread.join()
 
 
-def _peak_child(kind: str, backbone: str, encoders: str, device: str, batch_size: int, queue) -> None:
+def _peak_child(
+    kind: str, backbone: str, encoders: str, device: str, batch_size: int, mode: str, queue
+) -> None:
     import psutil
 
-    policy, pre = build(kind, Path(backbone), encoders, device)
+    policy, pre = build(kind, Path(backbone), encoders, device, mode)
     side = (
         policy.config if kind == "smolvla" else policy.model.backbone.smolvla_config
     ).resize_imgs_with_padding[0]
@@ -184,11 +208,13 @@ def _peak_child(kind: str, backbone: str, encoders: str, device: str, batch_size
     queue.put((sampler.peak - before) / 2**20)
 
 
-def peak_memory_mb(kind: str, backbone: Path, encoders: str, device: str, batch_size: int) -> float:
+def peak_memory_mb(
+    kind: str, backbone: Path, encoders: str, device: str, batch_size: int, mode: str = "default"
+) -> float:
     context = mp.get_context("spawn")
     queue = context.Queue()
     child = context.Process(
-        target=_peak_child, args=(kind, str(backbone), encoders, device, batch_size, queue)
+        target=_peak_child, args=(kind, str(backbone), encoders, device, batch_size, mode, queue)
     )
     child.start()
     child.join()
@@ -197,7 +223,16 @@ def peak_memory_mb(kind: str, backbone: Path, encoders: str, device: str, batch_
     return queue.get(timeout=10)
 
 
-def run(size: str, encoders: str, batch_size: int, reps: int, device: str, workdir: Path) -> list[str]:
+def run(
+    size: str,
+    encoders: str,
+    batch_size: int,
+    reps: int,
+    device: str,
+    workdir: Path,
+    modes: list[str],
+    memory: bool = True,
+) -> list[str]:
     from lerobot_fuse.tiny_backbone import make_tiny_backbone
 
     backbone = workdir / f"backbone_{size}"
@@ -212,32 +247,54 @@ def run(size: str, encoders: str, batch_size: int, reps: int, device: str, workd
         kind: torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=1e-4)
         for kind, (policy, _) in policies.items()
     }
-    times = {(kind, what): [] for kind in policies for what in ("train", "act")}
+    fuse_config = policies["fuse"][0].config
+    defaults = {name: getattr(fuse_config, name) for name in mode_overrides("masked:7")}
+    # Every measured variant: SmolVLA, then each FuSe mode (one model, its mode's fields set per step).
+    variants = [("smolvla", "smolvla", {})] + [
+        (f"fuse {mode}", "fuse", {**defaults, **mode_overrides(mode)}) for mode in modes
+    ]
+    measures = ("train", "act", "train_cpu", "act_cpu")
+    times = {(name, what): [] for name, _, _ in variants for what in measures}
     for rep in range(reps + 1):  # the first repetition warms up and is dropped
-        # Alternate which policy goes first, so neither always inherits the other's allocator state.
-        for kind in list(policies) if rep % 2 else list(policies)[::-1]:
+        # Alternate the order, so no variant always inherits another's allocator state.
+        for name, kind, fields in variants if rep % 2 else variants[::-1]:
             policy = policies[kind][0]
+            for field_name, value in fields.items():
+                setattr(policy.config, field_name, value)
             step = train_step_time(policy, batches[kind], optimizers[kind], device)
             act = act_time(policy, observations[kind], device)
             if rep:
-                times[(kind, "train")].append(step)
-                times[(kind, "act")].append(act)
-    memory = {kind: peak_memory_mb(kind, backbone, encoders, device, batch_size) for kind in policies}
+                for what, (wall, cpu) in (("train", step), ("act", act)):
+                    times[(name, what)].append(wall)
+                    times[(name, f"{what}_cpu")].append(cpu)
+    names = [name for name, _, _ in variants]
+    peaks = {}
+    if memory:
+        peaks["smolvla"] = peak_memory_mb("smolvla", backbone, encoders, device, batch_size)
+        for mode in modes:
+            peaks[f"fuse {mode}"] = peak_memory_mb("fuse", backbone, encoders, device, batch_size, mode)
     params = {
         kind: sum(p.numel() for p in policy.parameters()) / 1e6 for kind, (policy, _) in policies.items()
     }
-    rows = []
-    for what, unit in (("train", "train step (s)"), ("act", "select_action (s)")):
-        base = statistics.median(times[("smolvla", what)])
-        fuse = statistics.median(times[("fuse", what)])
-        rows.append(f"| {size} | {encoders} | {unit} | {base:.4f} | {fuse:.4f} | {fuse / base:.2f}x |")
+
+    def row(measure: str, values: dict[str, float], digits: int) -> str:
+        base = values["smolvla"]
+        cells = [f"{base:.{digits}f}"] + [
+            f"{values[name]:.{digits}f} ({values[name] / base:.2f}x)" for name in names[1:]
+        ]
+        return f"| {size} | {encoders} | {measure} | " + " | ".join(cells) + " |"
+
+    rows = [f"| backbone | encoders | measure | SmolVLA | {' | '.join(names[1:])} |"]
+    rows.append("| --- " * (4 + len(modes)) + "|")
+    units = [("train", "train step (s)"), ("act", "select_action (s)")]
+    if device == "cpu":  # on a shared CPU the process's own CPU time is the steadier figure
+        units += [("train_cpu", "train step, CPU time (s)"), ("act_cpu", "select_action, CPU time (s)")]
+    for what, unit in units:
+        rows.append(row(unit, {name: statistics.median(times[(name, what)]) for name in names}, 4))
+    if memory:
+        rows.append(row("peak memory of a train step (MiB)", peaks, 0))
     rows.append(
-        f"| {size} | {encoders} | peak memory of a train step (MiB) | {memory['smolvla']:.0f} | {memory['fuse']:.0f} | "
-        f"{memory['fuse'] / memory['smolvla']:.2f}x |"
-    )
-    rows.append(
-        f"| {size} | {encoders} | parameters (M) | {params['smolvla']:.2f} | {params['fuse']:.2f} | "
-        f"{params['fuse'] / params['smolvla']:.2f}x |"
+        row("parameters (M)", {name: params[kind] for name, kind, _ in variants}, 2),
     )
     return rows
 
@@ -250,17 +307,34 @@ def main() -> None:
     parser.add_argument("--reps", type=int, default=3)
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "lerobot_fuse_bench")
+    parser.add_argument(
+        "--fuse-modes",
+        nargs="+",
+        default=["default"],
+        help="FuSe modes side by side: default, faithful, masked or LAYOUT:K (e.g. packed:3)",
+    )
+    parser.add_argument("--no-memory", action="store_true", help="skip the peak-memory child processes")
     args = parser.parse_args()
+    for mode in args.fuse_modes:
+        mode_overrides(mode)  # fail early on a malformed entry
     args.workdir.mkdir(parents=True, exist_ok=True)
     print(
         f"device={args.device} batch={args.batch} reps={args.reps} torch_threads={torch.get_num_threads()}",
         flush=True,
     )
-    print("| backbone | encoders | measure | SmolVLA | FuSe | FuSe / SmolVLA |")
-    print("| --- | --- | --- | --- | --- | --- |")
     for size in args.sizes:
         for encoders in args.encoders:
-            for row in run(size, encoders, args.batch, args.reps, args.device, args.workdir):
+            rows = run(
+                size,
+                encoders,
+                args.batch,
+                args.reps,
+                args.device,
+                args.workdir,
+                args.fuse_modes,
+                memory=not args.no_memory,
+            )
+            for row in rows:
                 print(row, flush=True)
 
 

@@ -85,6 +85,29 @@ def position_ids(visible: Tensor) -> Tensor:
     return torch.cumsum(visible.long(), dim=1) - 1
 
 
+def packed_prefixes(segments: list[tuple[Tensor, Tensor]]) -> tuple[Tensor, Tensor]:
+    """Attention mask and positions of independent prefixes packed into one sequence.
+
+    Each segment, given as its (visibility (B, L_i), roles (L_i,)), keeps its own `prefix_attention` and
+    `position_ids`; no token attends across segments. A trunk run over the packed sequence gives every
+    segment's tokens exactly the outputs a run over that segment alone would.
+
+    Returns:
+        (B, L, L) bool attention mask (block-diagonal) and (B, L) positions, L = sum of the L_i.
+    """
+    batch = segments[0][0].shape[0]
+    total = sum(visible.shape[1] for visible, _ in segments)
+    device = segments[0][0].device
+    attention = torch.zeros(batch, total, total, dtype=torch.bool, device=device)
+    start = 0
+    for visible, roles in segments:
+        end = start + visible.shape[1]
+        attention[:, start:end, start:end] = prefix_attention(visible, roles)
+        start = end
+    positions = torch.cat([position_ids(visible) for visible, _ in segments], dim=1)
+    return attention, positions
+
+
 def with_action_suffix(prefix_att: Tensor, prefix_visible: Tensor, roles: Tensor, suffix_len: int) -> Tensor:
     """Extends a prefix mask with `suffix_len` action tokens (causal among themselves).
 

@@ -43,6 +43,14 @@ class Backbone(nn.Module, ABC):
     def encode(self, groups: list[TokenGroup]) -> Tensor:
         """Runs the trunk over a prefix; returns its output tokens (B, L, width)."""
 
+    def encode_segments(self, segments: list[list[TokenGroup]]) -> list[Tensor]:
+        """Runs the trunk over several independent prefixes; returns each one's output tokens.
+
+        The default runs `encode` once per prefix; a backbone that accepts an arbitrary attention mask
+        packs them into one call (`lerobot_fuse.attention.packed_prefixes`) with the same outputs.
+        """
+        return [self.encode(groups) for groups in segments]
+
     @abstractmethod
     def action_loss(
         self,

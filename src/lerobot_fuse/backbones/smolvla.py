@@ -25,6 +25,7 @@ from lerobot_fuse.attention import (
     Role,
     TokenGroup,
     concat_groups,
+    packed_prefixes,
     position_ids,
     prefix_attention,
     with_action_suffix,
@@ -155,11 +156,20 @@ class SmolVLABackbone(Backbone):
 
     def encode(self, groups: list[TokenGroup]) -> Tensor:
         embeddings, visible, roles = concat_groups(groups)
+        return self._run_prefix(embeddings, prefix_attention(visible, roles), position_ids(visible))
+
+    def encode_segments(self, segments: list[list[TokenGroup]]) -> list[Tensor]:
+        parts = [concat_groups(groups) for groups in segments]
+        attention, positions = packed_prefixes([(visible, roles) for _, visible, roles in parts])
+        outputs = self._run_prefix(torch.cat([e for e, _, _ in parts], dim=1), attention, positions)
+        return list(outputs.split([e.shape[1] for e, _, _ in parts], dim=1))
+
+    def _run_prefix(self, embeddings: Tensor, attention: Tensor, positions: Tensor) -> Tensor:
         # A cache is requested only because SmolVLA's prefix-only path runs every layer as
         # self-attention when it fills one; the cache itself is discarded.
         (outputs, _), _ = self.vlm.forward(
-            attention_mask=prefix_attention(visible, roles),
-            position_ids=position_ids(visible),
+            attention_mask=attention,
+            position_ids=positions,
             past_key_values=None,
             inputs_embeds=[embeddings, None],
             use_cache=True,

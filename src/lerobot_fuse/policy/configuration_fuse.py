@@ -11,6 +11,7 @@ from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
 SENSOR_NAMES = ("tactile", "audio")
+AUXILIARY_PASS_LAYOUTS = ("packed", "masked")
 
 
 @PreTrainedConfig.register_subclass("fuse")
@@ -86,7 +87,14 @@ class FuseConfig(PreTrainedConfig):
         generative_heads: Attention heads of the description decoder.
         max_description_length: Tokens of a description (targets are truncated to this).
         generative_combinations_per_step: How many of the 7 sensor combinations the generative loss
-            samples per step (7: all of them, as the released code; fewer trades signal for speed).
+            samples per step, uniformly without replacement (7: all of them every step, the faithful
+            mode of the released code; fewer trades signal for speed).
+        auxiliary_pass_layout: How the auxiliary (contrastive and generative) passes run. "packed": each
+            pass holds only the tokens it shows (a hidden sensor's tokens are left out, not masked), the
+            all-sensor generative pass is the contrastive pass, and all passes go into one trunk call
+            as independent blocks of one sequence; the readout outputs equal "masked"'s. "masked": every
+            pass holds the whole prefix with the hidden sensors masked through attention, one pass per
+            loss, batched (the released code's layout and the reference the tests compare with).
         beta: Weight of the generative loss.
         lambda_: Weight of the contrastive loss (``lambda`` is a Python keyword).
         rephrase_prob: Probability that the sampled command is replaced by one of its rephrasings.
@@ -156,6 +164,7 @@ class FuseConfig(PreTrainedConfig):
     generative_heads: int = 4
     max_description_length: int = 24
     generative_combinations_per_step: int = 7
+    auxiliary_pass_layout: str = "packed"
     beta: float = 1.0
     lambda_: float = 1.0
     rephrase_prob: float = 0.5
@@ -194,6 +203,11 @@ class FuseConfig(PreTrainedConfig):
             raise ValueError(
                 f"tactile_background_keys: expected one per tactile key ({len(self.tactile_keys)}), "
                 f"found {len(self.tactile_background_keys)}"
+            )
+        if self.auxiliary_pass_layout not in AUXILIARY_PASS_LAYOUTS:
+            raise ValueError(
+                f"auxiliary_pass_layout must be one of {AUXILIARY_PASS_LAYOUTS}, "
+                f"found {self.auxiliary_pass_layout!r}"
             )
         if not 1 <= self.generative_combinations_per_step <= 7:
             raise ValueError(

@@ -3,9 +3,9 @@
 `FusePolicy` is LeRobot's glue (loss dict, action queue, checkpoint loading); `FuseModel` holds the
 FuSe modules: the sensor encoders (`encoders.py`), the language readouts (`readouts.py`), the two
 auxiliary heads (`contrastive.py`, `generative.py`) and the backbone adapter (`backbones/`), with the
-attention rules of `attention.py`. One training step runs the action pass and, batched together into
+attention rules of `attention.py`. One training step runs the action pass and, packed together into
 one trunk call, the contrastive pass (all sensors, no language) and the generative passes (one per
-sensor combination, the others masked, no language).
+sampled sensor combination, holding only that combination's tokens, no language).
 """
 
 from __future__ import annotations
@@ -178,12 +178,19 @@ class FuseModel(nn.Module):
     ) -> Tensor:
         """Readout outputs (P, B, R, D) of one trunk call holding P no-language passes.
 
-        Each pass shows only the sensors it names ("visual" = the cameras); the rest are masked.
+        Each pass shows only the sensors it names ("visual" = the cameras). With the "packed" layout the
+        other sensors' tokens are left out of the pass and the passes are packed into one sequence;
+        with "masked" every pass holds the whole prefix, the other sensors masked, and the passes are
+        batched. Both give the same outputs (`lerobot_fuse.attention`: hidden tokens change nothing).
         """
         batch_size = state.tokens.shape[0]
         readouts = self.readouts.group(batch_size)
-        merged = []
         named = [("visual", g) for g in cameras] + list(sensors.items()) + [(None, state), (None, readouts)]
+        if self.config.auxiliary_pass_layout == "packed":
+            segments = [[g for sensor, g in named if sensor is None or sensor in shown] for shown in passes]
+            outputs = self.backbone.encode_segments(segments)
+            return torch.stack([out[:, -readouts.tokens.shape[1] :] for out in outputs])
+        merged = []
         for sensor, group in named:
             masks = [group.mask & (sensor is None or sensor in shown) for shown in passes]
             merged.append(
@@ -209,7 +216,13 @@ class FuseModel(nn.Module):
         if config.generative_combinations_per_step < len(combos):
             combos = self._rng.sample(combos, config.generative_combinations_per_step)
         everything = frozenset(("visual", "tactile", "audio"))
-        passes = ([everything] if config.lambda_ > 0 else []) + (combos if config.beta > 0 else [])
+        contrastive_passes = [everything] if config.lambda_ > 0 else []
+        passes = contrastive_passes + (combos if config.beta > 0 else [])
+        # The all-sensor generative pass is the contrastive pass: "packed" runs it once.
+        generative_index = list(range(len(contrastive_passes), len(passes)))
+        if config.auxiliary_pass_layout == "packed":
+            passes = list(dict.fromkeys(passes))
+            generative_index = [passes.index(c) for c in combos] if config.beta > 0 else []
         outputs = self.readout_outputs(cameras, sensors, state, passes)
         zero = outputs.sum() * 0.0
         contrastive, generative = zero, zero
@@ -226,7 +239,7 @@ class FuseModel(nn.Module):
                 observation, language, valid[:, CONTRASTIVE_COMMANDS], text_ids
             )
         if config.beta > 0:
-            generative_outputs = outputs[1:] if config.lambda_ > 0 else outputs
+            generative_outputs = outputs[generative_index]
             command = [COMMAND_INDEX[c] for c in combos]
             batch_size = tokens.shape[0]
             modality = torch.tensor(
