@@ -222,7 +222,13 @@ def build_vlm_dir(out_dir: Path, size: str = "tiny") -> Path:
     return out_dir
 
 
-def make_tiny_backbone(out_dir: str | Path, size: str = "tiny", seed: int = 0) -> Path:
+def make_tiny_backbone(
+    out_dir: str | Path,
+    size: str = "tiny",
+    seed: int = 0,
+    cameras: tuple[str, ...] = ("primary",),
+    state_dim: int = 8,
+) -> Path:
     """Writes a SmolVLA policy checkpoint plus the SmolVLM directory it points at.
 
     Args:
@@ -231,6 +237,10 @@ def make_tiny_backbone(out_dir: str | Path, size: str = "tiny", seed: int = 0) -
             parameters, 64 image tokens per camera: the CPU reproduction's) or "base" (the
             `lerobot/smolvla_base` architecture).
         seed: Seed of the random initialisation.
+        cameras: Camera names of the checkpoint's input features (``observation.images.<name>``).
+        state_dim: Size of its ``observation.state``. With the cameras, these make the checkpoint a
+            complete LeRobot policy for a data set of that shape: `lerobot-train --policy.path=DIR`
+            finetunes it (its processors are saved too; the data set's statistics replace theirs).
 
     Returns:
         The checkpoint directory, usable as FuSe's `backbone_path` or SmolVLA's `pretrained_path`.
@@ -239,6 +249,7 @@ def make_tiny_backbone(out_dir: str | Path, size: str = "tiny", seed: int = 0) -
     from lerobot.configs import FeatureType, PolicyFeature
     from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
     from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
+    from lerobot.policies.smolvla.processor_smolvla import make_smolvla_pre_post_processors
 
     if size not in SIZES:
         raise ValueError(f"--size must be one of {sorted(SIZES)}, found {size!r}")
@@ -252,13 +263,20 @@ def make_tiny_backbone(out_dir: str | Path, size: str = "tiny", seed: int = 0) -
         device="cpu",
         push_to_hub=False,
         input_features={
-            "observation.images.primary": PolicyFeature(FeatureType.VISUAL, (3, image_size, image_size)),
-            "observation.state": PolicyFeature(FeatureType.STATE, (8,)),
+            **{
+                f"observation.images.{camera}": PolicyFeature(FeatureType.VISUAL, (3, image_size, image_size))
+                for camera in cameras
+            },
+            "observation.state": PolicyFeature(FeatureType.STATE, (state_dim,)),
         },
         output_features={"action": PolicyFeature(FeatureType.ACTION, (7,))},
         **SIZES[size]["smolvla"],
     )
     policy = SmolVLAPolicy(config)
+    # SmolVLA's own processors, so `lerobot-train --policy.path=DIR` can finetune the checkpoint. Their
+    # tokenizer step names the VLM folder by its absolute path (LeRobot stores the name, not the files).
+    for processor in make_smolvla_pre_post_processors(config, dataset_stats=None):
+        processor.save_pretrained(out_dir)
     # The checkpoint names its VLM relative to itself so the directory can be moved or shared.
     policy.config.vlm_model_name = VLM_SUBDIR
     policy.save_pretrained(out_dir)

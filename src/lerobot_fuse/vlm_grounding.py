@@ -199,7 +199,8 @@ def pretrain_grounding(
     config.freeze_vision_encoder = False  # the whole VLM learns, vision tower included
     config.train_expert_only = False
     camera_size = config.resize_imgs_with_padding[0]
-    # The checkpoint was written for one camera; grounding sees both, like the data sets.
+    # Grounding sees both simulator cameras, whichever the checkpoint declares (restored when saving).
+    declared = dict(config.input_features)
     for camera in CAMERAS:
         key = f"observation.images.{camera}"
         config.input_features[key] = PolicyFeature(FeatureType.VISUAL, (3, camera_size, camera_size))
@@ -257,8 +258,7 @@ def pretrain_grounding(
         bar.set_postfix(loss=f"{loss.item():.4f}")
     after = evaluate()
     vlm.save_pretrained(vlm_dir)
-    for camera in CAMERAS[1:]:
-        config.input_features.pop(f"observation.images.{camera}")
+    config.input_features = declared
     # Written as `make_tiny_backbone` writes it (relative VLM folder, SmolVLA's default freezing).
     config.vlm_model_name = VLM_SUBDIR
     config.freeze_vision_encoder = True
