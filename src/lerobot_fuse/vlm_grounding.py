@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -102,8 +104,29 @@ class PointingHead(nn.Module):
         return scores / image_outputs.shape[-1] ** 0.5
 
 
+@contextmanager
+def _without_last_vlm_layer(policy) -> Iterator[None]:
+    """Runs the VLM without its last layer: the grounding must be readable where the expert reads.
+
+    SmolVLA's action expert attends to the keys and values of every VLM layer, computed from each
+    layer's *input*; the last layer's output reaches nobody. A head on the full VLM's outputs was
+    measured to leave the expert blind to the instruction (loss gap 0.001 when instructions were
+    swapped, after 1000 steps), so the head reads the input of the last layer instead.
+    """
+    with_expert = policy.model.vlm_with_expert
+    text_model = with_expert.get_vlm_model().text_model
+    layers = text_model.layers
+    text_model.layers = layers[:-1]
+    with_expert.num_vlm_layers = len(layers) - 1
+    try:
+        yield
+    finally:
+        text_model.layers = layers
+        with_expert.num_vlm_layers = len(layers)
+
+
 def _prefix_outputs(policy, batch: dict) -> tuple[Tensor, Tensor, Tensor]:
-    """SmolVLA's prefix (cameras, command, zero state) through its VLM.
+    """SmolVLA's prefix (cameras, command, zero state) through its VLM, up to the last layer's input.
 
     Returns:
         The outputs at the first (third-person) camera's tokens, at the command's tokens, and the
@@ -116,13 +139,14 @@ def _prefix_outputs(policy, batch: dict) -> tuple[Tensor, Tensor, Tensor]:
     state = policy.prepare_state(batch)
     tokens, token_mask = batch["tokens"], batch["token_mask"]
     prefix, pad_masks, att_masks = model.embed_prefix(images, img_masks, tokens, token_mask, state=state)
-    outputs, _ = model.vlm_with_expert.forward(
-        attention_mask=make_att_2d_masks(pad_masks, att_masks),
-        position_ids=torch.cumsum(pad_masks, dim=1) - 1,
-        past_key_values=None,
-        inputs_embeds=[prefix, None],
-        use_cache=True,  # a prefix-only pass, as SmolVLA's inference prefill (every layer self-attends)
-    )
+    with _without_last_vlm_layer(policy):
+        outputs, _ = model.vlm_with_expert.forward(
+            attention_mask=make_att_2d_masks(pad_masks, att_masks),
+            position_ids=torch.cumsum(pad_masks, dim=1) - 1,
+            past_key_values=None,
+            inputs_embeds=[prefix, None],
+            use_cache=True,  # a prefix-only pass, as SmolVLA's inference prefill (every layer self-attends)
+        )
     # The prefix is [camera 1 tokens, camera 2 tokens, command tokens, state] (SmolVLA's `embed_prefix`
     # without image special tokens, its default).
     n = tokens.shape[1]

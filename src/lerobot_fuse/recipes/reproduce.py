@@ -164,28 +164,39 @@ def stage_record_vision(run: Run) -> None:
     _merge(parts, "fuse_sim/vision", run.data("vision"), with_language=False)
 
 
+def _make_backbone(run: Run) -> None:
+    """`make-tiny-backbone` of the scale's size with the simulator's features, grounded if asked.
+
+    A backbone without its completion marker (an interrupted grounding) is rebuilt.
+    """
+    from lerobot_fuse.sim.env import STATE_DIM
+    from lerobot_fuse.tiny_backbone import make_tiny_backbone
+
+    marker = run.backbone / ".complete"
+    if marker.is_file():
+        return
+    shutil.rmtree(run.backbone, ignore_errors=True)
+    make_tiny_backbone(
+        run.backbone, size=run.scale.backbone, cameras=("primary", "wrist"), state_dim=STATE_DIM
+    )
+    if run.scale.grounding_steps:
+        from lerobot_fuse.vlm_grounding import pretrain_grounding
+
+        result = pretrain_grounding(run.backbone, steps=run.scale.grounding_steps, progress=False)
+        (run.backbone / "grounding.json").write_text(json.dumps(result, indent=2))
+    marker.write_text("")
+
+
 def stage_pretrain(run: Run) -> None:
     from lerobot_fuse.recipes.runners import run_train
 
     if run.scale.backbone in ("tiny", "cpu"):
-        from lerobot_fuse.tiny_backbone import make_tiny_backbone
-
-        if not (run.backbone / "config.json").is_file():
-            # Built aside and moved in place when complete, so an interrupted grounding is redone.
-            partial = run.backbone.with_name(run.backbone.name + ".partial")
-            shutil.rmtree(partial, ignore_errors=True)
-            make_tiny_backbone(partial, size=run.scale.backbone)
-            if run.scale.grounding_steps:
-                from lerobot_fuse.vlm_grounding import pretrain_grounding
-
-                pretrain_grounding(partial, steps=run.scale.grounding_steps, progress=False)
-            shutil.rmtree(run.backbone, ignore_errors=True)
-            partial.rename(run.backbone)
+        _make_backbone(run)
+        grounded = run.scale.grounding_steps > 0
         overrides = [
-            "experiment=pretrain_backbone",
+            f"experiment={'pretrain_grounded' if grounded else 'pretrain_backbone'}",
             f"backbone={run.scale.backbone}",
             f"recipe.backbone.path={run.backbone}",
-            f"recipe.backbone.load_vlm_weights={str(run.scale.grounding_steps > 0).lower()}",
         ]
     else:
         # From the published SmolVLA: vision-only finetuning on the simulator's scenes.
