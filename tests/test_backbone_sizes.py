@@ -54,15 +54,30 @@ def test_grounding_pretraining_changes_the_vlm_and_smolvla_loads_it(cpu_backbone
     before = load_file(directory / VLM_SUBDIR / "model.safetensors")
     result = pretrain_grounding(directory, steps=3, batch_size=4, eval_examples=8, progress=False)
     after = load_file(directory / VLM_SUBDIR / "model.safetensors")
-    assert set(result) == {"error_before_m", "error_after_m", "chance_error_m", "seconds"}
+    assert set(result) == {"accuracy_before", "accuracy_after", "seconds"}
+    assert 0.0 <= result["accuracy_after"] <= 1.0
     changed = [k for k in before if not torch.equal(before[k], after[k])]
     assert changed, "grounding pretraining did not change the VLM"
-    # SmolVLA's own loader (load_vlm_weights) reads the grounded VLM, tensor for tensor...
+    # SmolVLA's own loader (load_vlm_weights) reads the grounded VLM, tensor for tensor (it loads a
+    # VLM in bfloat16)...
     loaded = _load(directory, load_vlm_weights=True).model.vlm_with_expert.vlm.state_dict()
     key = next(k for k in changed if "vision" in k or "text" in k)
     name = next(n for n in loaded if n.endswith(key.split("model.", 1)[-1]))
-    assert torch.equal(loaded[name], after[key])
-    # ...and the backbone checkpoint itself was rewritten with it.
+    assert torch.equal(loaded[name], after[key].to(loaded[name].dtype))
+    # ...and the backbone checkpoint itself was rewritten with it, in float32, with its features kept.
     policy = _load(directory)
     checkpoint = policy.model.vlm_with_expert.vlm.state_dict()
     assert torch.equal(checkpoint[name], after[key])
+    assert set(policy.config.image_features) == {"observation.images.primary"}
+
+
+def test_grounding_reads_the_input_of_the_last_vlm_layer_and_restores_it(cpu_backbone):
+    from lerobot_fuse.vlm_grounding import _without_last_vlm_layer
+
+    policy = _load(cpu_backbone)
+    layers = policy.model.vlm_with_expert.get_vlm_model().text_model.layers
+    with _without_last_vlm_layer(policy):
+        inner = policy.model.vlm_with_expert
+        assert len(inner.get_vlm_model().text_model.layers) == len(layers) - 1 == inner.num_vlm_layers
+    assert policy.model.vlm_with_expert.get_vlm_model().text_model.layers is layers
+    assert policy.model.vlm_with_expert.num_vlm_layers == len(layers)
