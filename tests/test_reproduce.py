@@ -72,7 +72,11 @@ def test_every_stage_ran_and_left_its_outputs(tiny_run):
     commands = (tiny_run / "commands.sh").read_text().splitlines()
     assert sum(line.startswith("lerobot-eval ") for line in commands) == len(CONDITIONS) * len(EVAL_SETTINGS)
     assert sum(line.startswith("lerobot-train ") for line in commands) == 1 + len(CONDITIONS)
-    assert any("--policy.type=smolvla" in line for line in commands)
+    # The pretraining finetunes the grounded backbone (VLM frozen) rather than building SmolVLA anew.
+    pretrain = [line for line in commands if f"--policy.path={tiny_run / 'backbone'} " in line + " "]
+    assert len(pretrain) == 1 and "--policy.train_expert_only=true" in pretrain[0]
+    grounding = json.loads((tiny_run / "backbone/grounding.json").read_text())
+    assert set(grounding) == {"accuracy_before", "accuracy_after", "seconds"}
     two_stage = json.loads((tiny_run / "two_stage/fuse.json").read_text())
     assert two_stage["n_episodes"] == 1 and len(two_stage["episodes"]) == 1
     # Stage 4: every description of the held-out frames was scored against a valid command.
