@@ -12,9 +12,9 @@ This module supplies that part the way VLMs get it: supervised pretraining on im
 rendered by `fuse_sim` (tabletop and button scenes of every object split: the VLM stands in for a
 model that has seen the whole world, the robot data does not). For a scene's camera images and a
 command that picks out one object or button by name or colour, the VLM must point at the target: a
-small head scores every token of the third-person camera against the command's pooled outputs, and a
-cross-entropy asks for the token whose patch holds the target (a dense, easy signal; regressing x, y
-from the command's tokens was tried first and stayed at chance after 400 steps). It runs
+linear head scores every token of the third-person camera from its own state, and a cross-entropy
+asks for the token whose patch holds the target (a dense, easy signal; regressing x, y from the
+command's tokens was tried first and stayed at chance after 400 steps). It runs
 through SmolVLA's own prefix embedding and VLM forward, so what it learns is what the action expert
 reads; afterwards the head is dropped and the VLM's weights are saved with `save_pretrained` into the
 backbone's `vlm/` folder, from where SmolVLA loads them (`load_vlm_weights=true`), and the SmolVLA
@@ -90,18 +90,21 @@ def grounding_examples(rng: np.random.Generator, count: int, camera_size: int = 
 
 
 class PointingHead(nn.Module):
-    """Scores of the image tokens against the command: (masked mean of its outputs) . (each image token)."""
+    """A score per image token from that token's own state (one linear readout, no query).
+
+    The VLM must therefore mark the target *on the image token itself*, attending to the command inside
+    its bidirectional prefix; the action expert then finds the mark with one fixed query. A head that
+    matched a pooled-command query against the image tokens was tried first: it pointed as well (87%),
+    but left the matching to the head, and the expert, which would have to redo it, did not (loss gap
+    0.006 when instructions were swapped, 4% success, after 1000 steps).
+    """
 
     def __init__(self, width: int) -> None:
         super().__init__()
-        self.query = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, width))
-        self.key = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, width))
+        self.score = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, 1))
 
-    def forward(self, image_outputs: Tensor, command_outputs: Tensor, command_mask: Tensor) -> Tensor:
-        weights = command_mask.float().unsqueeze(-1)
-        pooled = (command_outputs * weights).sum(1) / weights.sum(1).clamp_min(1.0)
-        scores = torch.einsum("bd,bnd->bn", self.query(pooled), self.key(image_outputs))
-        return scores / image_outputs.shape[-1] ** 0.5
+    def forward(self, image_outputs: Tensor) -> Tensor:
+        return self.score(image_outputs).squeeze(-1)
 
 
 @contextmanager
@@ -125,12 +128,11 @@ def _without_last_vlm_layer(policy) -> Iterator[None]:
         with_expert.num_vlm_layers = len(layers)
 
 
-def _prefix_outputs(policy, batch: dict) -> tuple[Tensor, Tensor, Tensor]:
+def _image_outputs(policy, batch: dict) -> Tensor:
     """SmolVLA's prefix (cameras, command, zero state) through its VLM, up to the last layer's input.
 
     Returns:
-        The outputs at the first (third-person) camera's tokens, at the command's tokens, and the
-        command's token mask.
+        The outputs at the first (third-person) camera's tokens.
     """
     from lerobot.policies.smolvla.modeling_smolvla import make_att_2d_masks
 
@@ -149,9 +151,8 @@ def _prefix_outputs(policy, batch: dict) -> tuple[Tensor, Tensor, Tensor]:
         )
     # The prefix is [camera 1 tokens, camera 2 tokens, command tokens, state] (SmolVLA's `embed_prefix`
     # without image special tokens, its default).
-    n = tokens.shape[1]
     per_camera = model.vlm_with_expert.embed_image(images[0][:1]).shape[1]
-    return outputs[0][:, :per_camera], outputs[0][:, -1 - n : -1], token_mask
+    return outputs[0][:, :per_camera]
 
 
 def _to_policy_batch(examples: dict, tokenizer, state_dim: int, max_length: int) -> dict:
@@ -250,10 +251,10 @@ def pretrain_grounding(
     )
 
     def scores_and_labels(batch: dict) -> tuple[Tensor, Tensor]:
-        image_outputs, command_outputs, command_mask = _prefix_outputs(policy, batch)
+        image_outputs = _image_outputs(policy, batch)
         grid = round(image_outputs.shape[1] ** 0.5)
         labels = target_token(batch["target_pixel"], camera_size, grid)
-        return head(image_outputs, command_outputs, command_mask), labels
+        return head(image_outputs), labels
 
     def evaluate() -> float:
         policy.eval()
