@@ -73,19 +73,24 @@ SCALES: dict[str, Scale] = {
         episode_length=3,
         two_stage_conditions=("fuse", "scratch", "no_aux", "contrastive_only", "generative_only"),
     ),
-    # 84 min of stages on a 2-core CPU (measured; the limit is 2 h); 50 episodes per task and condition.
+    # The CPU reproduction. The 2026-12-12 run (tiny random backbone, 40 vision demonstrations, 600
+    # pretraining steps) took 84 min and left every policy below 15%; the backbone is now `cpu` with a
+    # grounded VLM and more demonstrations (see docs/reproduce.md, "Learnability"). Not yet rerun or
+    # resized to the 2-hour budget with these settings.
     "small": Scale(
         name="small",
-        vision_episodes=40,
+        vision_episodes=400,
         multi_episodes=20,
         describe_episodes=6,
-        pretrain_steps=600,
+        pretrain_steps=2000,
         train_steps=300,
         batch_size=16,
         eval_episodes=50,
         eval_batch_size=25,
         two_stage_episodes=50,
-        warmup_steps=50,
+        backbone="cpu",
+        grounding_steps=1200,
+        warmup_steps=100,
         lr=1e-3,
         videos=1,
     ),
