@@ -35,6 +35,7 @@ def test_every_subcommand_is_registered():
         "describe",
         "input-probe",
         "convert-layout",
+        "edit-dataset",
         "convert",
         "check",
         "sim",

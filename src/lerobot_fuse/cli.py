@@ -18,6 +18,7 @@ SUBCOMMAND_MODULES = (
     "lerobot_fuse.describe",
     "lerobot_fuse.input_probe",
     "lerobot_fuse.sensor_files",
+    "lerobot_fuse.edit_dataset",
     "lerobot_fuse.convert.cli",
     "lerobot_fuse.sim.cli",
     "lerobot_fuse.recipes.cli",

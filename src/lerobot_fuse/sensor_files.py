@@ -27,13 +27,16 @@ import shutil
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 from lerobot.configs import FeatureType, PipelineFeatureType, PolicyFeature
 from lerobot.processor import ProcessorStep, ProcessorStepRegistry, TransitionKey
 from torch import Tensor
+
+if TYPE_CHECKING:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 SENSORS_META_PATH = "meta/fuse_sensors.json"
 SENSORS_FORMAT = "fuse-sensors/1"
@@ -377,17 +380,9 @@ def aggregate_with_sensor_files(
     aggregate_datasets(list(repo_ids), aggr_repo_id, roots=roots, aggr_root=aggr_root, **aggregate_kwargs)
     if not sources:
         return aggr_root
-    first = sources[0]
-    SensorFiles.write_meta(aggr_root, first.features, first.fps)
-    target = SensorFiles(aggr_root)
-    for (source, episode), destination in _episode_mapping(roots, aggr_root):
-        for key in target.features:
-            src = source.path(key, episode)
-            if not src.is_file():
-                raise SensorFileError(f"{src}: sensor file of '{key}' for episode {episode} is missing")
-            dst = target.path(key, destination)
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(src, dst)
+    inputs = [(files, row) for files in sources for row in _episode_table(files.root)]
+    mapping = _match_episodes("aggregate_with_sensor_files", inputs, aggr_root, _episode_table(aggr_root))
+    _carry_sensor_files(mapping, aggr_root)
     return aggr_root
 
 
@@ -433,26 +428,160 @@ def _episode_table(root: Path) -> list[dict]:
     return sorted(rows, key=lambda row: row["dataset_from_index"])
 
 
-def _episode_mapping(roots: list[Path], aggr_root: Path) -> list[tuple[tuple[SensorFiles, int], int]]:
-    """((input's files, input episode), aggregated episode) for every episode, read from ``meta/episodes``."""
-    inputs = [(SensorFiles(root), row) for root in roots for row in _episode_table(root)]
-    aggregated = _episode_table(aggr_root)
-    if len(aggregated) != len(inputs):
+def _match_episodes(
+    operation: str, sources: list[tuple[SensorFiles, dict]], target_root: Path, targets: list[dict]
+) -> list[tuple[tuple[SensorFiles, int], int]]:
+    """Pairs source episodes with the episodes LeRobot wrote, in the given orders, checking each pair.
+
+    Args:
+        operation: The caller's name, for the errors.
+        sources: (source files, source ``meta/episodes`` row) in the order the new episodes follow.
+        target_root: Root of the data set LeRobot wrote.
+        targets: The new ``meta/episodes`` rows, in the same order.
+
+    Returns:
+        ((source files, source episode), new episode) for every new episode.
+
+    Raises:
+        ValueError: The counts differ, or a pair differs in length or tasks (naming both episodes).
+    """
+    if len(targets) != len(sources):
         raise ValueError(
-            f"aggregate_with_sensor_files: {aggr_root}/meta/episodes has {len(aggregated)} episodes, "
-            f"the inputs {len(inputs)}"
+            f"{operation}: {target_root}/meta/episodes has {len(targets)} episodes, expected {len(sources)} "
+            "from the source"
         )
     mapping = []
-    for (files, source), target in zip(inputs, aggregated, strict=True):
+    for (files, source), target in zip(sources, targets, strict=True):
         if source["length"] != target["length"] or list(source["tasks"]) != list(target["tasks"]):
             raise ValueError(
-                f"aggregate_with_sensor_files: aggregated episode {target['episode_index']} "
-                f"({target['length']} frames, tasks {list(target['tasks'])}) does not match episode "
-                f"{source['episode_index']} of {files.root} ({source['length']} frames, tasks "
-                f"{list(source['tasks'])})"
+                f"{operation}: episode {target['episode_index']} of {target_root} ({target['length']} "
+                f"frames, tasks {list(target['tasks'])}) does not match episode {source['episode_index']} "
+                f"of {files.root} ({source['length']} frames, tasks {list(source['tasks'])})"
             )
         mapping.append(((files, int(source["episode_index"])), int(target["episode_index"])))
     return mapping
+
+
+def _check_sensor_files_present(files: SensorFiles, episodes: list[int]) -> None:
+    """Errors (naming the file, key and episode) when a source sensor file is missing."""
+    for episode in episodes:
+        for key in files.features:
+            path = files.path(key, episode)
+            if not path.is_file():
+                raise SensorFileError(f"{path}: sensor file of '{key}' for episode {episode} is missing")
+
+
+def _carry_sensor_files(mapping: list[tuple[tuple[SensorFiles, int], int]], target_root: Path) -> None:
+    """Writes ``meta/fuse_sensors.json`` (the first source's) and copies each file to its new episode."""
+    if not mapping:
+        return
+    first = mapping[0][0][0]
+    SensorFiles.write_meta(target_root, first.features, first.fps)
+    target = SensorFiles(target_root)
+    for (source, episode), destination in mapping:
+        _check_sensor_files_present(source, [episode])
+        for key in target.features:
+            dst = target.path(key, destination)
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(source.path(key, episode), dst)
+
+
+def _carry_kept_episodes(operation: str, source: SensorFiles, kept: list[int], target_root: Path) -> None:
+    """Carries `source`'s files of the `kept` episodes to `target_root`, new index = rank in `kept`.
+
+    LeRobot's `delete_episodes` and `split_dataset` number the kept episodes 0, 1, ... in order of
+    their original index; the new ``meta/episodes`` is read and checked against that (length, tasks).
+    The language table (keyed by task) is copied as it is.
+    """
+    from lerobot_fuse.language import LANGUAGE_TABLE_PATH
+
+    rows = {int(row["episode_index"]): row for row in _episode_table(source.root)}
+    sources = [(source, rows[episode]) for episode in sorted(kept)]
+    targets = sorted(_episode_table(target_root), key=lambda row: row["episode_index"])
+    _carry_sensor_files(_match_episodes(operation, sources, target_root, targets), target_root)
+    if (source.root / LANGUAGE_TABLE_PATH).is_file():
+        shutil.copy2(source.root / LANGUAGE_TABLE_PATH, target_root / LANGUAGE_TABLE_PATH)
+
+
+def delete_episodes_with_sensor_files(
+    dataset: LeRobotDataset,
+    episode_indices: list[int],
+    output_dir: str | Path | None = None,
+    repo_id: str | None = None,
+) -> LeRobotDataset:
+    """LeRobot's `delete_episodes`, then the kept episodes' sensor files renumbered to the new indices.
+
+    LeRobot's function (run unchanged, same arguments) writes a fresh root without ``sensors/`` and
+    ``meta/fuse_sensors.json``. This copies each kept episode's files to the index the new
+    ``meta/episodes`` gives it (checked by length and tasks) and copies ``meta/fuse_language.json``.
+    A data set without sensor files gives exactly LeRobot's result.
+
+    Args:
+        dataset: The source `LeRobotDataset`.
+        episode_indices: Episodes to delete.
+        output_dir: Root of the new data set (LeRobot's default: ``$HF_LEROBOT_HOME/repo_id``).
+        repo_id: Repo id of the new data set (LeRobot's default: ``{dataset.repo_id}_modified``).
+
+    Returns:
+        The new `LeRobotDataset` (as LeRobot returns it).
+
+    Raises:
+        SensorFileError: A sensor file of a kept episode is missing (checked before anything is written).
+        ValueError: LeRobot's own argument errors, or a new episode does not match its source episode.
+    """
+    from lerobot.datasets import dataset_tools
+
+    files = SensorFiles(dataset.root) if is_sensor_files_dataset(dataset.root) else None
+    kept = [e for e in range(dataset.meta.total_episodes) if e not in set(episode_indices)]
+    if files is not None:
+        _check_sensor_files_present(files, kept)
+    new_dataset = dataset_tools.delete_episodes(
+        dataset, episode_indices, output_dir=output_dir, repo_id=repo_id
+    )
+    if files is not None:
+        _carry_kept_episodes("delete_episodes_with_sensor_files", files, kept, Path(new_dataset.root))
+    return new_dataset
+
+
+def split_with_sensor_files(
+    dataset: LeRobotDataset, splits: dict[str, float | list[int]], output_dir: str | Path | None = None
+) -> dict[str, LeRobotDataset]:
+    """LeRobot's `split_dataset`, then each split's sensor files renumbered to its episode indices.
+
+    LeRobot's function runs unchanged with the same arguments; the episodes of each split are those it
+    derives (fractions resolved by its own `_fractions_to_episode_indices`), each split's new
+    ``meta/episodes`` is checked against them by length and tasks, and ``meta/fuse_language.json`` is
+    copied to every split. A data set without sensor files gives exactly LeRobot's result.
+
+    Args:
+        dataset: The source `LeRobotDataset`.
+        splits: Split name -> fraction of the episodes, or split name -> episode indices.
+        output_dir: Base folder; split ``name`` goes to ``output_dir/name`` (LeRobot's default:
+            ``$HF_LEROBOT_HOME/{repo_id}_{name}``).
+
+    Returns:
+        Split name -> new `LeRobotDataset` (as LeRobot returns them).
+
+    Raises:
+        SensorFileError: A source sensor file is missing (checked before anything is written).
+        ValueError: LeRobot's own argument errors, or a new episode does not match its source episode.
+    """
+    from lerobot.datasets import dataset_tools
+
+    files = SensorFiles(dataset.root) if is_sensor_files_dataset(dataset.root) else None
+    if files is not None:
+        _check_sensor_files_present(files, list(range(dataset.meta.total_episodes)))
+    result = dataset_tools.split_dataset(dataset, splits, output_dir=output_dir)
+    if files is None:
+        return result
+    episodes = splits
+    if splits and all(isinstance(v, float) for v in splits.values()):
+        episodes = dataset_tools._fractions_to_episode_indices(dataset.meta.total_episodes, splits)
+    for name, split in result.items():
+        _carry_kept_episodes(
+            f"split_with_sensor_files ({name!r})", files, list(episodes[name]), Path(split.root)
+        )
+    return result
 
 
 def default_sensor_keys(features: dict[str, dict]) -> list[str]:
