@@ -576,6 +576,8 @@ def split_with_sensor_files(
         return result
     episodes = splits
     if splits and all(isinstance(v, float) for v in splits.values()):
+        # Private, but the only way to get LeRobot's own rounding of fractions into episode lists (the
+        # split data sets do not record their source episodes); a change in it fails the length check.
         episodes = dataset_tools._fractions_to_episode_indices(dataset.meta.total_episodes, splits)
     for name, split in result.items():
         _carry_kept_episodes(
