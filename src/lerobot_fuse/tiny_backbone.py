@@ -293,6 +293,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--size", choices=sorted(SIZES), default="tiny")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
+        "--cameras", nargs="+", default=["primary"], help="camera names of the checkpoint's input features"
+    )
+    parser.add_argument("--state-dim", type=int, default=8, help="size of its observation.state")
+    parser.add_argument(
         "--grounding-steps",
         type=int,
         default=0,
@@ -303,7 +307,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    make_tiny_backbone(args.out_dir, args.size, args.seed)
+    make_tiny_backbone(args.out_dir, args.size, args.seed, tuple(args.cameras), args.state_dim)
     if args.grounding_steps > 0:
         from lerobot_fuse.vlm_grounding import pretrain_grounding
 
