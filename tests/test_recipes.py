@@ -57,6 +57,13 @@ def test_each_experiment_sets_what_it_is_about():
         pretrain.policy.vlm_model_name == "outputs/tiny_backbone/vlm" and pretrain.policy.num_vlm_layers == 4
     )
     assert pretrain.dataset.repo_id == "fuse_sim/vision"
+    # Pretraining from a random VLM trains its camera encoder (SmolVLA freezes it by default).
+    assert pretrain.policy.freeze_vision_encoder is False and pretrain.policy.train_expert_only is False
+    # From a grounded backbone: finetune its checkpoint with the VLM frozen, the expert reading it.
+    grounded = recipe_args(["experiment=pretrain_grounded", "backbone=cpu"])
+    assert "--policy.path=outputs/cpu_backbone" in grounded
+    assert "--policy.vlm_model_name=outputs/cpu_backbone/vlm" in grounded
+    assert "--policy.train_expert_only=true" in grounded and "--policy.freeze_vision_encoder=true" in grounded
     # Vision-only finetuning continues from the backbone checkpoint: --policy.path, never --policy.type.
     vision = recipe_args(["experiment=vision_only"])
     assert "--policy.path=lerobot/smolvla_base" in vision
