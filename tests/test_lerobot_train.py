@@ -23,27 +23,30 @@ def run_train(args: list[str]) -> str:
     return output
 
 
+def two_step_args(backbone_dir: Path, dataset_root: Path, out: Path) -> list[str]:
+    """lerobot-train arguments of two FuSe steps on the tiny data set, offline, on CPU."""
+    return [
+        "--policy.type=fuse",
+        f"--policy.backbone_path={backbone_dir}",
+        "--dataset.repo_id=local/fuse_tiny",
+        f"--dataset.root={dataset_root}",
+        "--policy.push_to_hub=false",
+        "--policy.device=cpu",
+        "--steps=2",
+        "--batch_size=2",
+        "--save_freq=2",
+        "--log_freq=1",
+        "--num_workers=0",
+        "--wandb.enable=false",
+        f"--output_dir={out}",
+        *cpu_policy_flags(),  # the sample rate comes from the data set's feature info
+    ]
+
+
 @pytest.fixture(scope="module")
 def trained_run(backbone_dir, dataset_root, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("runs") / "fuse"
-    output = run_train(
-        [
-            "--policy.type=fuse",
-            f"--policy.backbone_path={backbone_dir}",
-            "--dataset.repo_id=local/fuse_tiny",
-            f"--dataset.root={dataset_root}",
-            "--policy.push_to_hub=false",
-            "--policy.device=cpu",
-            "--steps=2",
-            "--batch_size=2",
-            "--save_freq=2",
-            "--log_freq=1",
-            "--num_workers=0",
-            "--wandb.enable=false",
-            f"--output_dir={out}",
-            *cpu_policy_flags(),  # the sample rate comes from the data set's feature info
-        ]
-    )
+    output = run_train(two_step_args(backbone_dir, dataset_root, out))
     for part in ("loss_bc:", "loss_generative:", "loss_contrastive:"):
         assert part in output
     assert "FuSe ignores data set features it has no encoder for: observation.imu" in output
@@ -172,22 +175,7 @@ def test_two_process_cpu_training_with_torchrun(backbone_dir, dataset_root, tmp_
         "OMP_NUM_THREADS": "1",
     }
     torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2"]
-    args = [
-        "--policy.type=fuse",
-        f"--policy.backbone_path={backbone_dir}",
-        "--dataset.repo_id=local/fuse_tiny",
-        f"--dataset.root={dataset_root}",
-        "--policy.push_to_hub=false",
-        "--policy.device=cpu",
-        "--steps=2",
-        "--batch_size=2",
-        "--save_freq=2",
-        "--log_freq=1",
-        "--num_workers=0",
-        "--wandb.enable=false",
-        f"--output_dir={out}",
-        *cpu_policy_flags(),
-    ]
+    args = two_step_args(backbone_dir, dataset_root, out)
     result = subprocess.run(
         [*torchrun, LEROBOT_TRAIN, *args], capture_output=True, text=True, env=env, timeout=400
     )
