@@ -173,7 +173,6 @@ def _to_policy_batch(examples: dict, tokenizer, state_dim: int, max_length: int)
     )
     batch["tokens"] = encoded["input_ids"]
     batch["token_mask"] = encoded["attention_mask"].bool()
-    batch["target"] = torch.from_numpy(examples["target"])
     batch["target_pixel"] = torch.from_numpy(examples["target_pixel"])
     return batch
 
