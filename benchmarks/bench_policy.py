@@ -236,7 +236,7 @@ def run(
     modes: list[str],
     memory: bool = True,
 ) -> list[str]:
-    from lerobot_fuse.tiny_backbone import make_tiny_backbone
+    from lerobot_fuse.backbones.tiny_backbone import make_tiny_backbone
 
     backbone = workdir / f"backbone_{size}"
     if not (backbone / "config.json").exists():
@@ -313,7 +313,7 @@ def check_cost(size: str, encoders: str, batch_size: int, reps: int, device: str
     from lerobot.processor import TransitionKey
 
     from lerobot_fuse.policy.input_checks import FuseInputCheckProcessorStep
-    from lerobot_fuse.tiny_backbone import make_tiny_backbone
+    from lerobot_fuse.backbones.tiny_backbone import make_tiny_backbone
 
     backbone = workdir / f"backbone_{size}"
     if not (backbone / "config.json").exists():

@@ -101,7 +101,7 @@ def main() -> None:
         )
     checkpoint = train / "checkpoints" / "last" / "pretrained_model"
     if not checkpoint.exists():
-        from lerobot_fuse.tiny_backbone import cpu_policy_flags
+        from lerobot_fuse.backbones.tiny_backbone import cpu_policy_flags
 
         run(
             [

@@ -24,7 +24,7 @@ torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
 
 @pytest.fixture(scope="session")
 def backbone_dir(tmp_path_factory) -> Path:
-    from lerobot_fuse.tiny_backbone import make_tiny_backbone
+    from lerobot_fuse.backbones.tiny_backbone import make_tiny_backbone
 
     return make_tiny_backbone(tmp_path_factory.mktemp("tiny_backbone"))
 

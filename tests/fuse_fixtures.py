@@ -9,7 +9,7 @@ import torch
 from lerobot.configs import FeatureType, PolicyFeature
 
 from lerobot_fuse.language import InstructionEntry, LanguageTable, button_commands, template_commands
-from lerobot_fuse.tiny_backbone import CPU_FUSE_OVERRIDES
+from lerobot_fuse.backbones.tiny_backbone import CPU_FUSE_OVERRIDES
 
 CAMERA = "observation.images.primary"
 TACTILE = ("observation.tactile.left", "observation.tactile.right")

@@ -19,7 +19,7 @@ def test_rule_table_on_a_small_prefix():
         dtype=torch.bool,
     )
     assert torch.equal(prefix_attention(visible, roles)[0], expected)
-    full = with_action_suffix(prefix_attention(visible, roles), visible, roles, suffix_len=2)
+    full = with_action_suffix(prefix_attention(visible, roles), visible, roles, [True, True])
     assert torch.equal(full[0, 4:], torch.tensor([[1, 0, 1, 0, 1, 0], [1, 0, 1, 0, 1, 1]], dtype=torch.bool))
     assert not full[0, :4, 4:].any()  # the prefix never attends to actions
 
@@ -65,8 +65,9 @@ def test_readouts_are_not_attended_by_observation_tokens(make_policy):
     model = policy.model.eval()
     batch = pre(raw_batch(2))
     with torch.no_grad():
-        cameras, sensors, state = model.observation_groups(batch)
-        groups = [*cameras, *sensors.values(), state, model.readouts.group(2)]
+        observation, sensors = model.observation_groups(batch)
+        prefix = model.backbone.prefix(observation, list(sensors.values()), with_language=False)
+        groups = [*prefix, model.readouts.group(2)]
         before = model.backbone.encode(groups)
         model.readouts.tokens.add_(torch.randn_like(model.readouts.tokens))
         groups[-1] = model.readouts.group(2)

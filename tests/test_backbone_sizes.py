@@ -7,7 +7,7 @@ from lerobot.configs import PreTrainedConfig
 from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
 from safetensors.torch import load_file
 
-from lerobot_fuse.tiny_backbone import VLM_SUBDIR, make_tiny_backbone
+from lerobot_fuse.backbones.tiny_backbone import VLM_SUBDIR, make_tiny_backbone
 from lerobot_fuse.vlm_grounding import TABLE_HALF, grounding_examples, pretrain_grounding
 
 

@@ -25,7 +25,7 @@ from lerobot_fuse.language import (
     template_commands,
 )
 from lerobot_fuse.sensor_files import SensorFiles, load_frame
-from lerobot_fuse.tiny_backbone import cpu_policy_flags
+from lerobot_fuse.backbones.tiny_backbone import cpu_policy_flags
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
@@ -444,7 +444,7 @@ TINY_POLICY_ARGS = cpu_policy_flags(audio_n_fft=2048, audio_n_mels=128, audio_fr
 def test_one_lerobot_train_step_on_the_converted_data(converted, tmp_path):
     import re
 
-    from lerobot_fuse.tiny_backbone import make_tiny_backbone
+    from lerobot_fuse.backbones.tiny_backbone import make_tiny_backbone
 
     backbone = make_tiny_backbone(tmp_path / "backbone")
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}

@@ -10,7 +10,7 @@ import pytest
 import torch
 from fuse_fixtures import SAMPLE_RATE, raw_batch
 
-from lerobot_fuse.tiny_backbone import cpu_policy_flags
+from lerobot_fuse.backbones.tiny_backbone import cpu_policy_flags
 
 LEROBOT_TRAIN = str(Path(sys.executable).with_name("lerobot-train"))
 

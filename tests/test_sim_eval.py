@@ -11,7 +11,7 @@ from pathlib import Path
 import av
 
 from lerobot_fuse.sim.recorder import record_dataset
-from lerobot_fuse.tiny_backbone import cpu_policy_flags
+from lerobot_fuse.backbones.tiny_backbone import cpu_policy_flags
 
 BIN = Path(sys.executable).parent
 TINY_POLICY_ARGS = cpu_policy_flags()

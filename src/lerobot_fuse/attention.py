@@ -13,8 +13,12 @@ A token is *visible* when its group's per-sample mask is true: padding and senso
 invalid or excluded from a generative pass) are invisible to every token. Inputs of invisible tokens
 therefore cannot change any visible output. Each token also attends to itself, so no row is empty.
 
-Action tokens (the backbone's suffix) attend to every visible non-readout prefix token and causally to
-each other; the backbone builds that part from `prefix_visibility` (readouts are never in an action pass).
+Action tokens (the backbone's suffix) attend to every visible non-readout prefix token; the prefix never
+attends to them. How suffix tokens see each other is the backbone's rule, given as block starts
+(`with_action_suffix`): SmolVLA's action tokens are causal (every token starts a block), pi0's suffix is a
+state token followed by one bidirectional block of actions, pi05's is one bidirectional block. Where the
+state sits (a STATE group in the prefix, a suffix token, or text in the prompt) is also the backbone's
+choice. Readouts are never in an action pass.
 """
 
 from __future__ import annotations
@@ -108,21 +112,44 @@ def packed_prefixes(segments: list[tuple[Tensor, Tensor]]) -> tuple[Tensor, Tens
     return attention, positions
 
 
-def with_action_suffix(prefix_att: Tensor, prefix_visible: Tensor, roles: Tensor, suffix_len: int) -> Tensor:
-    """Extends a prefix mask with `suffix_len` action tokens (causal among themselves).
+def with_action_suffix(
+    prefix_att: Tensor, prefix_visible: Tensor, roles: Tensor, block_starts: Tensor | list[bool]
+) -> Tensor:
+    """Extends a prefix mask with the backbone's action suffix.
 
-    Prefix tokens never attend to action tokens; action tokens attend to visible non-readout prefix
-    tokens.
+    Prefix tokens never attend to suffix tokens; suffix tokens attend to visible non-readout prefix tokens
+    and to the suffix tokens of their own block and of earlier blocks.
+
+    Args:
+        prefix_att: (B, L, L) prefix mask from `prefix_attention`.
+        prefix_visible: (B, L) prefix visibility.
+        roles: (L,) prefix roles.
+        block_starts: (S,) bool, true where a suffix token opens a new block (LeRobot's suffix
+            ``att_masks``): all true is causal, one leading true is bidirectional.
+
+    Returns:
+        (B, L + S, L + S) bool attention mask.
     """
     batch, prefix_len = prefix_visible.shape
     device = prefix_visible.device
+    starts = torch.as_tensor(block_starts, dtype=torch.long, device=device)
+    suffix_len = starts.shape[0]
     readable = prefix_visible & (roles != int(Role.READOUT))[None]
     top = torch.cat(
         [prefix_att, torch.zeros(batch, prefix_len, suffix_len, dtype=torch.bool, device=device)], dim=2
     )
-    causal = torch.ones(suffix_len, suffix_len, dtype=torch.bool, device=device).tril()
+    block = torch.cumsum(starts, dim=0)
+    among_suffix = block[None, :] <= block[:, None]
     bottom = torch.cat(
-        [readable[:, None, :].expand(batch, suffix_len, prefix_len), causal[None].expand(batch, -1, -1)],
+        [
+            readable[:, None, :].expand(batch, suffix_len, prefix_len),
+            among_suffix[None].expand(batch, -1, -1),
+        ],
         dim=2,
     )
     return torch.cat([top, bottom], dim=1)
+
+
+def causal_blocks(length: int) -> list[bool]:
+    """Block starts of a causal suffix (each token sees itself and the tokens before it)."""
+    return [True] * length

@@ -14,7 +14,7 @@ import sys
 
 # Modules contributing subcommands; one that is missing (an optional part not installed) is skipped.
 SUBCOMMAND_MODULES = (
-    "lerobot_fuse.tiny_backbone",
+    "lerobot_fuse.backbones.tiny_backbone",
     "lerobot_fuse.describe",
     "lerobot_fuse.input_probe",
     "lerobot_fuse.sensor_files",

@@ -212,7 +212,7 @@ def pretrain_grounding(
     from tqdm import tqdm
     from transformers import AutoTokenizer
 
-    from lerobot_fuse.tiny_backbone import VLM_SUBDIR
+    from lerobot_fuse.backbones.tiny_backbone import VLM_SUBDIR
 
     start = time.perf_counter()
     backbone_dir = Path(backbone_dir)

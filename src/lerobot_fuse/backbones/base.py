@@ -1,43 +1,116 @@
-"""The small interface between FuSe and a pretrained vision-language-action backbone."""
+"""The small interface between FuSe and a pretrained vision-language-action backbone.
+
+A backbone adapter owns the LeRobot module of the pretrained policy (so checkpoint keys stay LeRobot's)
+and rebuilds only what FuSe changes: the prefix is assembled from token groups, its attention mask comes
+from `lerobot_fuse.attention`, and new sensor tokens join it where the backbone says (`prefix`).
+"""
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import ClassVar
 
+from safetensors.torch import load_file
 from torch import Tensor, nn
 
 from lerobot_fuse.attention import TokenGroup
 
 
+def resolve_checkpoint_dir(path: str) -> Path:
+    """A local checkpoint directory for a hub id or path (only config and weights are fetched)."""
+    local = Path(path)
+    if local.is_dir():
+        return local
+    from huggingface_hub import snapshot_download
+
+    return Path(snapshot_download(repo_id=path, allow_patterns=["config.json", "model.safetensors"]))
+
+
+@dataclass
+class Observation:
+    """Everything a backbone embeds of one batch, handed over in one call (`Backbone.embed_observation`).
+
+    Attributes:
+        cameras: One CONTEXT group per camera (the "visual" modality of FuSe's passes).
+        language: The instruction as a CONTEXT group (left out of the auxiliary passes).
+        state: The proprioception as a STATE prefix group, or None where the backbone puts the state
+            elsewhere (pi0: a suffix token; pi05: text in the prompt).
+        action_inputs: What the action part needs besides the prefix (pi0: the padded state).
+    """
+
+    cameras: list[TokenGroup]
+    language: TokenGroup
+    state: TokenGroup | None = None
+    action_inputs: dict[str, Tensor] = field(default_factory=dict)
+
+    @property
+    def batch_size(self) -> int:
+        return self.language.tokens.shape[0]
+
+
 class Backbone(nn.Module, ABC):
     """What FuSe asks of a backbone. Attention rules come from `lerobot_fuse.attention`.
 
+    Class attributes:
+        module_name: Attribute holding LeRobot's own module (its state-dict keys are the checkpoint's).
+        checkpoint_prefix: Prefix of that module's keys in the backbone checkpoint's ``model.safetensors``.
+
     Attributes:
         width: Width of the trunk's tokens (new sensor tokens are projected to it).
-        tokenizer: The backbone's text tokenizer (a `transformers` tokenizer).
+        action_dim: Size of the (unpadded) action vector FuSe trains on.
+        chunk_size: Actions per chunk.
     """
 
+    module_name: ClassVar[str]
+    checkpoint_prefix: ClassVar[str] = "model."
     width: int
+    action_dim: int
+    chunk_size: int
+
+    def __init__(self, checkpoint_dir: Path):
+        super().__init__()
+        self.checkpoint_dir = Path(checkpoint_dir)
 
     @property
     @abstractmethod
     def tokenizer(self): ...
 
+    @classmethod
     @abstractmethod
-    def camera_groups(self, batch: dict[str, Tensor]) -> list[TokenGroup]:
-        """Embeds the configured cameras of a batch (CONTEXT groups, one per camera)."""
+    def tokenizer_name(cls, fuse_config) -> str:
+        """Name or directory of the backbone's tokenizer, for the preprocessor (no model is built)."""
+
+    @classmethod
+    @abstractmethod
+    def processor_steps(cls, fuse_config, tokenizer_name: str) -> tuple[list, list]:
+        """The backbone's own preprocessing steps: (after FuSe's language step, after normalisation).
+
+        The first list runs on the sampled instruction before the batch moves to the device (SmolVLA,
+        pi0: newline and tokenizer); the second after state normalisation (pi05 writes the normalised
+        state into the prompt, then tokenizes).
+        """
 
     @abstractmethod
-    def language_group(self, tokens: Tensor, mask: Tensor) -> TokenGroup:
-        """Embeds instruction tokens (B, T) with their (B, T) bool mask as a CONTEXT group."""
+    def embed_observation(self, batch: dict[str, Tensor]) -> Observation:
+        """Embeds cameras, instruction and state of a preprocessed batch."""
 
-    @abstractmethod
-    def state_group(self, batch: dict[str, Tensor]) -> TokenGroup:
-        """Embeds the proprioceptive state as a STATE group."""
+    def prefix(
+        self, observation: Observation, sensors: list[TokenGroup], with_language: bool = True
+    ) -> list[TokenGroup]:
+        """The prefix of a pass: where FuSe's sensor tokens join the backbone's own observation tokens.
+
+        The default (SmolVLA, pi0, pi05) puts them in the bidirectional image+language block, after the
+        language and before a prefix state token.
+        """
+        language = [observation.language] if with_language else []
+        state = [observation.state] if observation.state is not None else []
+        return [*observation.cameras, *language, *sensors, *state]
 
     @abstractmethod
     def text_features(self, tokens: Tensor) -> Tensor:
-        """The frozen text features of tokens (B, T) -> (B, T, width), for the contrastive loss."""
+        """The text features of tokens (B, T) -> (B, T, width), for the contrastive loss."""
 
     @abstractmethod
     def encode(self, groups: list[TokenGroup]) -> Tensor:
@@ -54,17 +127,47 @@ class Backbone(nn.Module, ABC):
     @abstractmethod
     def action_loss(
         self,
-        groups: list[TokenGroup],
+        prefix: list[TokenGroup],
+        observation: Observation,
         actions: Tensor,
         noise: Tensor | None = None,
         time: Tensor | None = None,
     ) -> Tensor:
-        """Per-element action loss (B, chunk, action_dim) of normalised actions (B, chunk, action_dim)."""
+        """Per-element action loss (B, chunk, action_dim) of normalised actions (B, chunk, action_dim).
+
+        `noise` may be (B, chunk, action_dim) or already padded to the backbone's action width.
+        """
 
     @abstractmethod
-    def sample_actions(self, groups: list[TokenGroup], noise: Tensor | None = None) -> Tensor:
-        """Normalised actions (B, chunk, action_dim) for a prefix."""
+    def sample_actions(
+        self, prefix: list[TokenGroup], observation: Observation, noise: Tensor | None = None
+    ) -> Tensor:
+        """Normalised actions (B, chunk, action_dim) for a prefix (the padding is cut off here)."""
 
-    @abstractmethod
     def load_pretrained_weights(self) -> dict[str, list[str]]:
-        """Loads the backbone checkpoint; returns {"loaded", "missing", "unexpected", "mismatched"} keys."""
+        """Loads the backbone checkpoint into `module_name`.
+
+        Returns:
+            {"loaded", "missing", "unexpected", "mismatched"}: key lists; "loaded" and "missing" are named
+            in this adapter's namespace (``<module_name>.<key>``), the others in the checkpoint's.
+        """
+        weights = self.checkpoint_dir / "model.safetensors"
+        if not weights.is_file():
+            raise FileNotFoundError(f"backbone_path: no model.safetensors in {self.checkpoint_dir}")
+        state = {
+            key.removeprefix(self.checkpoint_prefix): value
+            for key, value in load_file(str(weights)).items()
+            if key.startswith(self.checkpoint_prefix)
+        }
+        module = getattr(self, self.module_name)
+        own = module.state_dict()
+        mismatched = [k for k, v in state.items() if k in own and own[k].shape != v.shape]
+        for key in mismatched:
+            state.pop(key)
+        result = module.load_state_dict(state, strict=False)
+        return {
+            "loaded": [f"{self.module_name}.{k}" for k in state if k not in result.unexpected_keys],
+            "missing": [f"{self.module_name}.{k}" for k in result.missing_keys],
+            "unexpected": list(result.unexpected_keys),
+            "mismatched": mismatched,
+        }

@@ -2,7 +2,8 @@
 
 The adapter owns LeRobot's own `VLAFlowMatching` module (so checkpoint keys are SmolVLA's, under
 ``model.``) and rebuilds only what FuSe changes: the prefix is assembled from token groups and its
-attention mask comes from `lerobot_fuse.attention` instead of SmolVLA's fixed layout.
+attention mask comes from `lerobot_fuse.attention` instead of SmolVLA's fixed layout. SmolVLA's own
+rules that FuSe keeps: the state is a STATE token closing the prefix, the action suffix is causal.
 """
 
 from __future__ import annotations
@@ -17,32 +18,20 @@ from lerobot.policies.common.flow_matching import euler_integrate
 from lerobot.policies.common.vla_utils import pad_vector, resize_with_pad
 from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
 from lerobot.policies.smolvla.modeling_smolvla import VLAFlowMatching
-from lerobot.utils.constants import OBS_STATE
-from safetensors.torch import load_file
+from lerobot.utils.constants import OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
 from torch import Tensor
 
 from lerobot_fuse.attention import (
     Role,
     TokenGroup,
+    causal_blocks,
     concat_groups,
     packed_prefixes,
     position_ids,
     prefix_attention,
     with_action_suffix,
 )
-from lerobot_fuse.backbones.base import Backbone
-
-CHECKPOINT_PREFIX = "model."
-
-
-def resolve_checkpoint_dir(path: str) -> Path:
-    """A local checkpoint directory for a hub id or path (only config and weights are fetched)."""
-    local = Path(path)
-    if local.is_dir():
-        return local
-    from huggingface_hub import snapshot_download
-
-    return Path(snapshot_download(repo_id=path, allow_patterns=["config.json", "model.safetensors"]))
+from lerobot_fuse.backbones.base import Backbone, Observation, resolve_checkpoint_dir
 
 
 def load_smolvla_config(backbone_path: str, fuse_config) -> tuple[SmolVLAConfig, Path]:
@@ -79,39 +68,45 @@ def load_smolvla_config(backbone_path: str, fuse_config) -> tuple[SmolVLAConfig,
 class SmolVLABackbone(Backbone):
     """FuSe's view of SmolVLA."""
 
+    module_name = "flow"
+
     def __init__(self, fuse_config):
-        super().__init__()
-        self.smolvla_config, self.checkpoint_dir = load_smolvla_config(fuse_config.backbone_path, fuse_config)
+        smolvla_config, checkpoint_dir = load_smolvla_config(fuse_config.backbone_path, fuse_config)
+        super().__init__(checkpoint_dir)
+        self.smolvla_config = smolvla_config
         self.camera_keys = list(fuse_config.camera_keys)
         self.flow = VLAFlowMatching(self.smolvla_config)
         self.vlm = self.flow.vlm_with_expert
         self.width = self.vlm.config.text_config.hidden_size
+        self.action_dim = fuse_config.action_feature.shape[0]
+        self.chunk_size = self.smolvla_config.chunk_size
 
     @property
     def tokenizer(self):
         return self.vlm.processor.tokenizer
 
-    def load_pretrained_weights(self) -> dict[str, list[str]]:
-        weights = self.checkpoint_dir / "model.safetensors"
-        if not weights.is_file():
-            raise FileNotFoundError(f"backbone_path: no model.safetensors in {self.checkpoint_dir}")
-        state = {
-            k.removeprefix(CHECKPOINT_PREFIX): v
-            for k, v in load_file(str(weights)).items()
-            if k.startswith(CHECKPOINT_PREFIX)
-        }
-        own = self.flow.state_dict()
-        mismatched = [k for k, v in state.items() if k in own and own[k].shape != v.shape]
-        for key in mismatched:
-            state.pop(key)
-        result = self.flow.load_state_dict(state, strict=False)
-        loaded = [k for k in state if k not in result.unexpected_keys]
-        return {
-            "loaded": loaded,
-            "missing": list(result.missing_keys),
-            "unexpected": list(result.unexpected_keys),
-            "mismatched": mismatched,
-        }
+    @classmethod
+    def tokenizer_name(cls, fuse_config) -> str:
+        return load_smolvla_config(fuse_config.backbone_path, fuse_config)[0].vlm_model_name
+
+    @classmethod
+    def processor_steps(cls, fuse_config, tokenizer_name: str) -> tuple[list, list]:
+        from lerobot.processor import NewLineTaskProcessorStep, TokenizerProcessorStep
+
+        tokenize = TokenizerProcessorStep(
+            tokenizer_name=tokenizer_name,
+            padding="longest",
+            padding_side="right",
+            max_length=fuse_config.tokenizer_max_length,
+        )
+        return [NewLineTaskProcessorStep(), tokenize], []
+
+    def embed_observation(self, batch: dict[str, Tensor]) -> Observation:
+        return Observation(
+            cameras=self.camera_groups(batch),
+            language=self.language_group(batch[OBS_LANGUAGE_TOKENS], batch[OBS_LANGUAGE_ATTENTION_MASK]),
+            state=self.state_group(batch),
+        )
 
     def camera_groups(self, batch: dict[str, Tensor]) -> list[TokenGroup]:
         groups = []
@@ -181,7 +176,8 @@ class SmolVLABackbone(Backbone):
 
     def action_loss(
         self,
-        groups: list[TokenGroup],
+        prefix: list[TokenGroup],
+        observation: Observation,
         actions: Tensor,
         noise: Tensor | None = None,
         time: Tensor | None = None,
@@ -196,34 +192,39 @@ class SmolVLABackbone(Backbone):
         time = self.flow.sample_time(actions.shape[0], actions.device) if time is None else time
         t = time[:, None, None]
         noisy = t * noise + (1 - t) * actions
-        prefix, visible, roles = concat_groups(groups)
+        embeddings, visible, roles = concat_groups(prefix)
         suffix, suffix_visible, _ = self.flow.embed_suffix(noisy, time)
-        attention = with_action_suffix(prefix_attention(visible, roles), visible, roles, suffix.shape[1])
+        attention = with_action_suffix(
+            prefix_attention(visible, roles), visible, roles, causal_blocks(suffix.shape[1])
+        )
         (_, suffix_out), _ = self.vlm.forward(
             attention_mask=attention,
             position_ids=position_ids(torch.cat([visible, suffix_visible], dim=1)),
             past_key_values=None,
-            inputs_embeds=[prefix, suffix],
+            inputs_embeds=[embeddings, suffix],
             use_cache=False,
         )
         velocity = self.flow.action_out_proj(suffix_out[:, -self.smolvla_config.chunk_size :].float())
         return torch.nn.functional.mse_loss(noise - actions, velocity, reduction="none")[..., :action_dim]
 
-    def sample_actions(self, groups: list[TokenGroup], noise: Tensor | None = None) -> Tensor:
-        prefix, visible, roles = concat_groups(groups)
-        shape = (prefix.shape[0], self.smolvla_config.chunk_size, self.smolvla_config.max_action_dim)
-        noise = self.flow.sample_noise(shape, prefix.device) if noise is None else self.pad_actions(noise)
+    def sample_actions(
+        self, prefix: list[TokenGroup], observation: Observation, noise: Tensor | None = None
+    ) -> Tensor:
+        embeddings, visible, roles = concat_groups(prefix)
+        shape = (embeddings.shape[0], self.smolvla_config.chunk_size, self.smolvla_config.max_action_dim)
+        noise = self.flow.sample_noise(shape, embeddings.device) if noise is None else self.pad_actions(noise)
         _, cache = self.vlm.forward(
             attention_mask=prefix_attention(visible, roles),
             position_ids=position_ids(visible),
             past_key_values=None,
-            inputs_embeds=[prefix, None],
+            inputs_embeds=[embeddings, None],
             use_cache=True,
         )
-        return euler_integrate(
+        actions = euler_integrate(
             lambda x_t, t: self.flow.denoise_step(
                 prefix_pad_masks=visible, past_key_values=cache, x_t=x_t, timestep=t
             ),
             noise,
             self.smolvla_config.num_steps,
         )
+        return actions[..., : self.action_dim]

@@ -38,10 +38,12 @@ class FuseConfig(PreTrainedConfig):
     frames when ``tactile_keys`` is empty) is ignored with one log line.
 
     Backbone:
-        backbone_type: Which backbone adapter wraps the pretrained policy (``smolvla``).
-        backbone_path: Hub id or local directory of the pretrained backbone checkpoint
-            (``lerobot/smolvla_base``, or a directory written by ``lerobot-fuse make-tiny-backbone``). Its
-            config always comes from here; a relative ``vlm_model_name`` in it is resolved against it.
+        backbone_type: Which backbone adapter wraps the pretrained policy (``smolvla``, ``pi0``,
+            ``pi05``: the registry `lerobot_fuse.backbones.BACKBONES`).
+        backbone_path: Hub id or local directory of the pretrained backbone checkpoint (None: the
+            backbone's published one, ``lerobot/smolvla_base``, ``lerobot/pi0_base``, ``lerobot/pi05_base``;
+            or a directory written by ``lerobot-fuse make-tiny-backbone``). Its config always comes from
+            here; a relative ``vlm_model_name`` (SmolVLA) in it is resolved against it.
         load_backbone_weights: Load the backbone's weights from ``backbone_path`` (False: random init,
             the "FuSe from scratch" condition). Checkpoints of this policy carry all weights and never
             reload the backbone.
@@ -51,7 +53,10 @@ class FuseConfig(PreTrainedConfig):
         chunk_size: Actions predicted per model call (the paper: 4).
         n_action_steps: Actions executed per model call (<= chunk_size).
         num_denoising_steps: Flow-matching integration steps at inference.
-        tokenizer_max_length: Token budget of the action instruction.
+        tokenizer_max_length: Token budget of the action instruction (None: the backbone's, 48 for
+            SmolVLA and pi0, 200 for pi05 whose prompt also holds the discretised state).
+        normalization_mapping: Normalisation per feature type (None: the backbone's; state and action
+            mean/std for SmolVLA and pi0, quantiles for pi05).
 
     Sensors:
         tactile_keys: Keys of the tactile images; one shared encoder sees all of them.
@@ -121,23 +126,18 @@ class FuseConfig(PreTrainedConfig):
     """
 
     n_obs_steps: int = 1
-    normalization_mapping: dict[str, NormalizationMode] = field(
-        default_factory=lambda: {
-            "VISUAL": NormalizationMode.IDENTITY,
-            "STATE": NormalizationMode.MEAN_STD,
-            "ACTION": NormalizationMode.MEAN_STD,
-        }
-    )
+    # None: the backbone's own (`BackboneSpec.normalization_mapping`; pi05 uses quantiles).
+    normalization_mapping: dict[str, NormalizationMode] | None = None
 
     backbone_type: str = "smolvla"
-    backbone_path: str = "lerobot/smolvla_base"
+    backbone_path: str | None = None
     load_backbone_weights: bool = True
     train_vlm: bool = True
     freeze_vision_encoder: bool = True
     chunk_size: int = 4
     n_action_steps: int = 4
     num_denoising_steps: int = 10
-    tokenizer_max_length: int = 48
+    tokenizer_max_length: int | None = None
 
     tactile_keys: list[str] = field(default_factory=lambda: list(TACTILE_KEYS))
     tactile_background_keys: list[str] | None = None
@@ -195,6 +195,15 @@ class FuseConfig(PreTrainedConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        from lerobot_fuse.backbones import backbone_spec
+
+        spec = backbone_spec(self.backbone_type)
+        if self.backbone_path is None:
+            self.backbone_path = spec.default_path
+        if self.normalization_mapping is None:
+            self.normalization_mapping = dict(spec.normalization_mapping)
+        if self.tokenizer_max_length is None:
+            self.tokenizer_max_length = spec.tokenizer_max_length
         if self.n_action_steps > self.chunk_size:
             raise ValueError(
                 f"n_action_steps ({self.n_action_steps}) must be <= chunk_size ({self.chunk_size})"

@@ -16,11 +16,11 @@ from collections import deque
 
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS
 from torch import Tensor, nn
 
 from lerobot_fuse.attention import Role, TokenGroup
-from lerobot_fuse.backbones import make_backbone
+from lerobot_fuse.backbones import Observation, make_backbone
 from lerobot_fuse.contrastive import ContrastiveHead, text_identity
 from lerobot_fuse.encoders import AudioEncoder, TactileEncoder
 from lerobot_fuse.generative import DescriptionDecoder, combination_index
@@ -114,8 +114,8 @@ class FuseModel(nn.Module):
     def sensor_groups(self, batch: dict[str, Tensor]) -> dict[str, TokenGroup]:
         """Tactile and audio token groups; absent optional sensors and invalid audio are masked."""
         config = self.config
-        batch_size = batch[OBS_STATE].shape[0]
-        device = batch[OBS_STATE].device
+        batch_size = batch[OBS_LANGUAGE_TOKENS].shape[0]
+        device = batch[OBS_LANGUAGE_TOKENS].device
         groups = {}
         if self.tactile_encoder is not None:
             size = config.tactile_size
@@ -162,25 +162,20 @@ class FuseModel(nn.Module):
             )
         return groups
 
-    def observation_groups(
-        self, batch: dict[str, Tensor]
-    ) -> tuple[list[TokenGroup], dict[str, TokenGroup], TokenGroup]:
-        cameras = self.backbone.camera_groups(batch)
-        return cameras, self.sensor_groups(batch), self.backbone.state_group(batch)
+    def observation_groups(self, batch: dict[str, Tensor]) -> tuple[Observation, dict[str, TokenGroup]]:
+        """The backbone's observation tokens (one adapter call) and FuSe's sensor groups."""
+        _require(batch, OBS_LANGUAGE_TOKENS, "the tokenised instruction")
+        _require(batch, OBS_LANGUAGE_ATTENTION_MASK, "the instruction's attention mask")
+        return self.backbone.embed_observation(batch), self.sensor_groups(batch)
 
-    def action_prefix(self, batch: dict[str, Tensor]) -> list[TokenGroup]:
-        cameras, sensors, state = self.observation_groups(batch)
-        tokens = _require(batch, OBS_LANGUAGE_TOKENS, "the tokenised instruction")
-        mask = _require(batch, OBS_LANGUAGE_ATTENTION_MASK, "the instruction's attention mask")
-        language = self.backbone.language_group(tokens, mask)
-        return [*cameras, language, *sensors.values(), state]
+    def action_prefix(self, observation: Observation, sensors: dict[str, TokenGroup]) -> list[TokenGroup]:
+        return self.backbone.prefix(observation, list(sensors.values()), with_language=True)
 
     # --- auxiliary passes ---------------------------------------------------------------------
     def readout_outputs(
         self,
-        cameras: list[TokenGroup],
+        observation: Observation,
         sensors: dict[str, TokenGroup],
-        state: TokenGroup,
         passes: list[frozenset[str]],
     ) -> Tensor:
         """Readout outputs (P, B, R, D) of one trunk call holding P no-language passes.
@@ -190,9 +185,14 @@ class FuseModel(nn.Module):
         with "masked" every pass holds the whole prefix, the other sensors masked, and the passes are
         batched. Both give the same outputs (`lerobot_fuse.attention`: hidden tokens change nothing).
         """
-        batch_size = state.tokens.shape[0]
+        batch_size = observation.batch_size
         readouts = self.readouts.group(batch_size)
-        named = [(VISUAL, g) for g in cameras] + list(sensors.items()) + [(None, state), (None, readouts)]
+        # The backbone's prefix without language (`Backbone.prefix`), each group tagged with its sensor.
+        cameras = {id(g) for g in observation.cameras}
+        sensor_of = {id(g): name for name, g in sensors.items()}
+        prefix = self.backbone.prefix(observation, list(sensors.values()), with_language=False)
+        named = [(VISUAL if id(g) in cameras else sensor_of.get(id(g)), g) for g in prefix]
+        named.append((None, readouts))
         if self.config.auxiliary_pass_layout == "packed":
             segments = [[g for sensor, g in named if sensor is None or sensor in shown] for shown in passes]
             outputs = self.backbone.encode_segments(segments)
@@ -209,11 +209,7 @@ class FuseModel(nn.Module):
         return outputs.reshape(len(passes), batch_size, *outputs.shape[1:])
 
     def auxiliary_losses(
-        self,
-        batch: dict[str, Tensor],
-        cameras: list[TokenGroup],
-        sensors: dict[str, TokenGroup],
-        state: TokenGroup,
+        self, batch: dict[str, Tensor], observation: Observation, sensors: dict[str, TokenGroup]
     ) -> tuple[Tensor, Tensor]:
         config = self.config
         tokens = _require(batch, COMMAND_TOKENS, "the modal commands, tokenised by the FuSe language step")
@@ -230,7 +226,7 @@ class FuseModel(nn.Module):
         if config.auxiliary_pass_layout == "packed":
             passes = list(dict.fromkeys(passes))
             generative_index = [passes.index(c) for c in combos] if config.beta > 0 else []
-        outputs = self.readout_outputs(cameras, sensors, state, passes)
+        outputs = self.readout_outputs(observation, sensors, passes)
         zero = outputs.sum() * 0.0
         contrastive, generative = zero, zero
         if config.lambda_ > 0:
@@ -265,27 +261,23 @@ class FuseModel(nn.Module):
         self, batch: dict[str, Tensor], noise: Tensor | None = None, time: Tensor | None = None
     ) -> dict:
         """Training losses: the per-element action loss and the two auxiliary losses."""
-        cameras, sensors, state = self.observation_groups(batch)
-        language = self.backbone.language_group(
-            _require(batch, OBS_LANGUAGE_TOKENS, "the tokenised instruction"),
-            _require(batch, OBS_LANGUAGE_ATTENTION_MASK, "the instruction's attention mask"),
-        )
         actions = _require(batch, ACTION, "the action chunk")
+        observation, sensors = self.observation_groups(batch)
         action_losses = self.backbone.action_loss(
-            [*cameras, language, *sensors.values(), state], actions, noise=noise, time=time
+            self.action_prefix(observation, sensors), observation, actions, noise=noise, time=time
         )
         contrastive = generative = action_losses.sum() * 0.0
         if self.config.beta > 0 or self.config.lambda_ > 0:
-            contrastive, generative = self.auxiliary_losses(batch, cameras, sensors, state)
+            contrastive, generative = self.auxiliary_losses(batch, observation, sensors)
         return {"action_losses": action_losses, "contrastive": contrastive, "generative": generative}
 
     @torch.no_grad()
     def describe(
         self, batch: dict[str, Tensor], sensors: tuple[str, ...], max_length: int | None = None
     ) -> list[str]:
-        cameras, sensor_groups, state = self.observation_groups(batch)
+        observation, sensor_groups = self.observation_groups(batch)
         combo = COMBINATIONS[combination_index(sensors)]
-        outputs = self.readout_outputs(cameras, sensor_groups, state, [combo])[0]
+        outputs = self.readout_outputs(observation, sensor_groups, [combo])[0]
         modality = torch.full((outputs.shape[0],), COMBINATIONS.index(combo), device=outputs.device)
         ids = self.decoder.generate(outputs, modality, max_length)
         return [self.backbone.tokenizer.decode(row, skip_special_tokens=True).strip() for row in ids]
@@ -320,7 +312,7 @@ class FusePolicy(PreTrainedPolicy):
 
     def _load_backbone(self) -> None:
         report = self.model.backbone.load_pretrained_weights()
-        backbone_names = {f"backbone.flow.{k}" for k in report["loaded"]}
+        backbone_names = {f"backbone.{k}" for k in report["loaded"]}
         new = sorted({n.split(".")[0] for n, _ in self.model.named_parameters() if n not in backbone_names})
         logging.info(
             "FuSe: %d backbone tensors loaded from %s; missing in checkpoint: %s; unexpected: %s; shape "
@@ -391,8 +383,9 @@ class FusePolicy(PreTrainedPolicy):
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
         self.eval()
-        actions = self.model.backbone.sample_actions(self.model.action_prefix(batch), noise=noise)
-        return actions[:, :, : self.config.action_feature.shape[0]]
+        observation, sensors = self.model.observation_groups(batch)
+        prefix = self.model.action_prefix(observation, sensors)
+        return self.model.backbone.sample_actions(prefix, observation, noise=noise)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:

@@ -2,9 +2,10 @@
 
 Preprocessing: rename, batch dim, sensor files (tactile and audio of a data set in the sensor-file
 layout), input checks (`input_checks.py`), FuSe language (instruction sampling and the modal commands),
-newline,
-tokenisation of the instruction, device, normalisation of state and action only, tactile background
-subtraction and resize, audio waveform to log-mel. Postprocessing: unnormalise, to CPU.
+the backbone's text steps (SmolVLA, pi0: newline and tokenisation of the instruction), device,
+normalisation of state and action only, the backbone's post-normalisation steps (pi05: the state written
+into the prompt, then tokenisation), tactile background subtraction and resize, audio waveform to
+log-mel. Postprocessing: unnormalise, to CPU.
 """
 
 from __future__ import annotations
@@ -17,12 +18,10 @@ from typing import Any
 import torch
 from lerobot.configs import PipelineFeatureType, PolicyFeature
 from lerobot.processor import (
-    NewLineTaskProcessorStep,
     PolicyAction,
     PolicyProcessorPipeline,
     ProcessorStep,
     ProcessorStepRegistry,
-    TokenizerProcessorStep,
     TransitionKey,
     make_default_policy_processor_steps,
     make_policy_processor_pipelines,
@@ -331,14 +330,17 @@ def make_fuse_pre_post_processors(
         dataset_meta: The training data set's metadata (LeRobot's factory passes it to factories that
             declare it); its language table is saved with the preprocessor.
     """
-    from lerobot_fuse.backbones import tokenizer_name
+    from lerobot_fuse.backbones import backbone_spec
 
     dataset_root = training_dataset_root(config, dataset_meta)
     config.add_sensor_file_features(dataset_root)
     if any(key in config.input_features for key in config.sensor_keys):
         config.validate_features()
     steps = make_default_policy_processor_steps(config, dataset_stats)
-    tokenizer = tokenizer_name(config)
+    adapter = backbone_spec(config.backbone_type).adapter_class()
+    tokenizer = adapter.tokenizer_name(config)
+    # The backbone's own text steps (SmolVLA, pi0: newline + tokenizer; pi05: state text + tokenizer).
+    text_steps, after_normalize_steps = adapter.processor_steps(config, tokenizer)
     input_steps = [
         steps.rename_observations,
         steps.add_batch_dim,
@@ -351,15 +353,10 @@ def make_fuse_pre_post_processors(
             rephrase_prob=config.rephrase_prob,
             sample_instructions=config.sample_instructions,
         ),
-        NewLineTaskProcessorStep(),
-        TokenizerProcessorStep(
-            tokenizer_name=tokenizer,
-            padding="longest",
-            padding_side="right",
-            max_length=config.tokenizer_max_length,
-        ),
+        *text_steps,
         steps.to_device,
         steps.normalize,
+        *after_normalize_steps,
         FuseTactileProcessorStep(
             tactile_keys=list(config.tactile_keys),
             background_keys=config.background_keys,
