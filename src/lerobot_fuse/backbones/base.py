@@ -92,6 +92,14 @@ class Backbone(nn.Module, ABC):
         state into the prompt, then tokenizes).
         """
 
+    @classmethod
+    @abstractmethod
+    def load_bare_policy(cls, checkpoint_dir: str | Path, **config_overrides):
+        """The bare LeRobot policy of a backbone checkpoint, loaded by LeRobot's own `from_pretrained`.
+
+        What FuSe is compared with (the equivalence tests, the benchmarks).
+        """
+
     @abstractmethod
     def embed_observation(self, batch: dict[str, Tensor]) -> Observation:
         """Embeds cameras, instruction and state of a preprocessed batch."""

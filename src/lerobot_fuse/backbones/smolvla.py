@@ -90,6 +90,18 @@ class SmolVLABackbone(Backbone):
         return load_smolvla_config(fuse_config.backbone_path, fuse_config)[0].vlm_model_name
 
     @classmethod
+    def load_bare_policy(cls, checkpoint_dir: str | Path, **config_overrides):
+        from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
+
+        config = PreTrainedConfig.from_pretrained(checkpoint_dir)
+        vlm = Path(checkpoint_dir) / config.vlm_model_name
+        if not Path(config.vlm_model_name).is_absolute() and vlm.is_dir():
+            config.vlm_model_name = str(vlm.resolve())
+        for key, value in config_overrides.items():
+            setattr(config, key, value)
+        return SmolVLAPolicy.from_pretrained(checkpoint_dir, config=config)
+
+    @classmethod
     def processor_steps(cls, fuse_config, tokenizer_name: str) -> tuple[list, list]:
         from lerobot.processor import NewLineTaskProcessorStep, TokenizerProcessorStep
 

@@ -1,4 +1,8 @@
-"""`lerobot-fuse make-tiny-backbone`: a randomly initialised SmolVLA checkpoint that loads with no network.
+"""`lerobot-fuse make-tiny-backbone`: a randomly initialised backbone checkpoint that loads with no network.
+
+``--backbone smolvla`` (the default, described below), ``pi0`` or ``pi05`` (a PI0/PI05 checkpoint written by
+`save_pretrained` of LeRobot's policy class, with a byte-level BPE tokenizer in ``tokenizer/``; see
+`lerobot_fuse.backbones.paligemma` for the sizes LeRobot's configs cannot name).
 
 The directory holds a LeRobot SmolVLA policy checkpoint (``config.json``, ``model.safetensors``) and, in
 ``vlm/``, the SmolVLM it points at (config, a byte-level BPE tokenizer trained here with `tokenizers`, the
@@ -13,6 +17,7 @@ knows what the instructions' words look like.
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 from pathlib import Path
 
@@ -20,6 +25,11 @@ from lerobot_fuse.language import COMMAND_ORDER, button_commands, rephrase, temp
 from lerobot_fuse.resources import cpu_preset
 
 VLM_SUBDIR = "vlm"
+PALIGEMMA_BUILDERS = {
+    "pi0": "lerobot_fuse.backbones.pi0:make_tiny_pi0",
+    "pi05": "lerobot_fuse.backbones.pi05:make_tiny_pi05",
+}
+BACKBONE_CHOICES = ["smolvla", *PALIGEMMA_BUILDERS]
 
 # FuSe settings that pair with the tiny backbone: small tactile/audio encoders and heads, so a training
 # step takes a fraction of a second on a CPU (the paper's ViT-S/16 and ResNet-26 dominate otherwise).
@@ -228,8 +238,9 @@ def make_tiny_backbone(
     seed: int = 0,
     cameras: tuple[str, ...] = ("primary",),
     state_dim: int = 8,
+    backbone: str = "smolvla",
 ) -> Path:
-    """Writes a SmolVLA policy checkpoint plus the SmolVLM directory it points at.
+    """Writes a SmolVLA policy checkpoint plus the SmolVLM directory it points at (or a pi0/pi05 one).
 
     Args:
         out_dir: Directory to create. The policy checkpoint goes at its top level, the VLM in `vlm/`.
@@ -241,6 +252,8 @@ def make_tiny_backbone(
         state_dim: Size of its ``observation.state``. With the cameras, these make the checkpoint a
             complete LeRobot policy for a data set of that shape: `lerobot-train --policy.path=DIR`
             finetunes it (its processors are saved too; the data set's statistics replace theirs).
+        backbone: "smolvla", or "pi0"/"pi05" (sizes "tiny" and "base"; see
+            `lerobot_fuse.backbones.paligemma.write_tiny_checkpoint`).
 
     Returns:
         The checkpoint directory, usable as FuSe's `backbone_path` or SmolVLA's `pretrained_path`.
@@ -251,6 +264,14 @@ def make_tiny_backbone(
     from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
     from lerobot.policies.smolvla.processor_smolvla import make_smolvla_pre_post_processors
 
+    if backbone in PALIGEMMA_BUILDERS:
+        module, name = PALIGEMMA_BUILDERS[backbone].split(":")
+        build = getattr(importlib.import_module(module), name)
+        directory = build(out_dir, size, seed, tuple(cameras), state_dim)
+        logging.info("Wrote a %s %s backbone to %s", size, backbone, directory)
+        return directory
+    if backbone != "smolvla":
+        raise ValueError(f"--backbone must be one of {BACKBONE_CHOICES}, found {backbone!r}")
     if size not in SIZES:
         raise ValueError(f"--size must be one of {sorted(SIZES)}, found {size!r}")
     out_dir = Path(out_dir)
@@ -287,10 +308,14 @@ def make_tiny_backbone(
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "make-tiny-backbone", help="write a random SmolVLA checkpoint (tiny or smolvla_base-sized) offline"
+        "make-tiny-backbone",
+        help="write a random SmolVLA, pi0 or pi05 checkpoint (tiny or published-size) offline",
     )
     parser.add_argument("out_dir", type=Path)
-    parser.add_argument("--size", choices=sorted(SIZES), default="tiny")
+    parser.add_argument("--backbone", choices=BACKBONE_CHOICES, default="smolvla")
+    parser.add_argument(
+        "--size", choices=sorted(SIZES), default="tiny", help="pi0/pi05: tiny or base (config only)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--cameras", nargs="+", default=["primary"], help="camera names of the checkpoint's input features"
@@ -307,7 +332,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    make_tiny_backbone(args.out_dir, args.size, args.seed, tuple(args.cameras), args.state_dim)
+    if args.grounding_steps > 0 and args.backbone != "smolvla":
+        raise SystemExit("--grounding-steps: only the SmolVLA backbone has a grounding pretraining")
+    make_tiny_backbone(
+        args.out_dir, args.size, args.seed, tuple(args.cameras), args.state_dim, backbone=args.backbone
+    )
     if args.grounding_steps > 0:
         from lerobot_fuse.vlm_grounding import pretrain_grounding
 
