@@ -1,9 +1,11 @@
-"""FuSe against the bare SmolVLA it wraps: training step time, select_action latency, peak memory.
+"""FuSe against the bare backbone it wraps: training step time, select_action latency, peak memory.
 
-For each backbone size, both policies are built from the same backbone checkpoint with the same cameras,
-state, action chunk and batch. Timings are measured side by side in one process, interleaving the two
+For each backbone (`--backbones smolvla pi0 pi05`) and size, both policies are built from the same backbone
+checkpoint (`lerobot-fuse make-tiny-backbone --backbone B --size S`, random weights) with the same cameras,
+state, action chunk and batch; both are fed the same batch from FuSe's preprocessor (the bare policy
+reads its cameras, state, tokens and actions from it; preprocessing is not timed). Timings are measured side by side in one process, interleaving the two
 policies repetition by repetition so machine load affects both alike; each FuSe figure is printed with
-its ratio to SmolVLA's. On a CPU the process's CPU time is printed too: on a machine shared with other
+its ratio to the bare backbone's. On a CPU the process's CPU time is printed too: on a machine shared with other
 jobs it moves much less with their load than the wall-clock time does. Peak memory of one training step is measured in a fresh child process per policy
 (the step's activations, gradients and optimizer state: on CPU the peak resident size sampled every
 millisecond above the size before the step; on GPU `torch.cuda.max_memory_allocated` above the allocation before),
@@ -16,8 +18,8 @@ every auxiliary pass the whole prefix). The modes share one FuSe model (only the
 between steps), so they cost no extra memory and see the same weights' shapes.
 
 Usage:
-    .venv/bin/python benchmarks/bench_policy.py --sizes tiny base --encoders small paper --batch 2 --reps 3 \
-        --fuse-modes masked faithful default
+    .venv/bin/python benchmarks/bench_policy.py --backbones smolvla pi0 pi05 --sizes tiny base \
+        --encoders small paper --batch 2 --reps 3 --fuse-modes masked faithful default
 
 `--input-checks` times FuSe's preprocessor + select_action on a raw observation with and without its
 input checks (`lerobot_fuse.policy.input_checks`) instead.
@@ -71,29 +73,52 @@ def mode_overrides(mode: str) -> dict:
     return {"auxiliary_pass_layout": layout, "generative_combinations_per_step": int(combinations)}
 
 
-def build(kind: str, backbone: Path, encoders: str, device: str, mode: str = "default"):
-    """Returns (policy, preprocessor) for kind 'smolvla' or 'fuse'."""
-    from lerobot.configs import PreTrainedConfig
-    from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig  # registers "smolvla"
+def image_side(config) -> int:
+    """Side of the square images the backbone's config resizes cameras to."""
+    if getattr(config, "resize_imgs_with_padding", None):
+        return config.resize_imgs_with_padding[0]
+    return config.image_resolution[0]
 
+
+def build(
+    kind: str,
+    backbone: Path,
+    encoders: str,
+    device: str,
+    mode: str = "default",
+    backbone_type: str = "smolvla",
+):
+    """Returns (policy, FuSe preprocessor) for kind 'bare' (the LeRobot backbone policy) or 'fuse'."""
+    from lerobot.configs import PreTrainedConfig
+
+    from lerobot_fuse.backbones import backbone_spec
+
+    adapter = backbone_spec(backbone_type).adapter_class()
     base = PreTrainedConfig.from_pretrained(backbone)
-    assert isinstance(base, SmolVLAConfig)
-    image_side = base.resize_imgs_with_padding[0]
-    inputs, outputs = _features(image_side)
+    inputs, outputs = _features(image_side(base))
     torch.manual_seed(0)
-    if kind == "smolvla":
+    fuse, pre = _build_fuse(backbone, backbone_type, encoders, device, mode, inputs, outputs)
+    if kind == "fuse":
+        return fuse, pre
+    del fuse
+    base.input_features = {k: v for k, v in inputs.items() if "tactile" not in k and "audio" not in k}
+    base.output_features = outputs
+    base.chunk_size = base.n_action_steps = 4
+    base.device = device
+    base.train_expert_only = False  # the same trainable trunk as FuSe's default
+    if backbone_type == "smolvla":
         from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
-        from lerobot.policies.smolvla.processor_smolvla import make_smolvla_pre_post_processors
 
         base.vlm_model_name = str(backbone / base.vlm_model_name)
-        base.input_features = {k: v for k, v in inputs.items() if "tactile" not in k and "audio" not in k}
-        base.output_features = outputs
-        base.chunk_size = base.n_action_steps = 4
-        base.device = device
-        base.train_expert_only = False  # the same trainable trunk as FuSe's default
         policy = SmolVLAPolicy(base)
-        pre, _ = make_smolvla_pre_post_processors(base)
-        return policy.to(device), pre
+    else:
+        from lerobot_fuse.backbones.paligemma import PaliGemmaSizes
+
+        policy = adapter.policy_class(base, sizes=PaliGemmaSizes.load(backbone))
+    return policy.to(device), pre
+
+
+def _build_fuse(backbone: Path, backbone_type: str, encoders: str, device: str, mode: str, inputs, outputs):
     from fuse_fixtures import TINY_OVERRIDES
 
     from lerobot_fuse.policy.configuration_fuse import FuseConfig
@@ -106,7 +131,10 @@ def build(kind: str, backbone: Path, encoders: str, device: str, mode: str = "de
         overrides["tactile_size"] = 32
     overrides.update(mode_overrides(mode))
     config = FuseConfig(
+        backbone_type=backbone_type,
         backbone_path=str(backbone),
+        # A published-size pi0/pi05 checkpoint is written as a config only (no random 13 GB file).
+        load_backbone_weights=(backbone / "model.safetensors").is_file(),
         device=device,
         push_to_hub=False,
         input_features=inputs,
@@ -189,15 +217,20 @@ class _RssSampler:
 
 
 def _peak_child(
-    kind: str, backbone: str, encoders: str, device: str, batch_size: int, mode: str, queue
+    kind: str,
+    backbone: str,
+    encoders: str,
+    device: str,
+    batch_size: int,
+    mode: str,
+    backbone_type: str,
+    queue,
 ) -> None:
     import psutil
+    from lerobot.configs import PreTrainedConfig
 
-    policy, pre = build(kind, Path(backbone), encoders, device, mode)
-    side = (
-        policy.config if kind == "smolvla" else policy.model.backbone.smolvla_config
-    ).resize_imgs_with_padding[0]
-    batch = pre(make_batch(batch_size, side))
+    policy, pre = build(kind, Path(backbone), encoders, device, mode, backbone_type)
+    batch = pre(make_batch(batch_size, image_side(PreTrainedConfig.from_pretrained(backbone))))
     optimizer = torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=1e-4)
     if device.startswith("cuda"):
         torch.cuda.reset_peak_memory_stats()
@@ -212,12 +245,19 @@ def _peak_child(
 
 
 def peak_memory_mb(
-    kind: str, backbone: Path, encoders: str, device: str, batch_size: int, mode: str = "default"
+    kind: str,
+    backbone: Path,
+    encoders: str,
+    device: str,
+    batch_size: int,
+    mode: str = "default",
+    backbone_type: str = "smolvla",
 ) -> float:
     context = mp.get_context("spawn")
     queue = context.Queue()
     child = context.Process(
-        target=_peak_child, args=(kind, str(backbone), encoders, device, batch_size, mode, queue)
+        target=_peak_child,
+        args=(kind, str(backbone), encoders, device, batch_size, mode, backbone_type, queue),
     )
     child.start()
     child.join()
@@ -235,16 +275,21 @@ def run(
     workdir: Path,
     modes: list[str],
     memory: bool = True,
+    backbone_type: str = "smolvla",
 ) -> list[str]:
     from lerobot_fuse.backbones.tiny_backbone import make_tiny_backbone
 
-    backbone = workdir / f"backbone_{size}"
+    backbone = workdir / f"{backbone_type}_{size}"
     if not (backbone / "config.json").exists():
-        make_tiny_backbone(backbone, size=size)
-    policies = {kind: build(kind, backbone, encoders, device) for kind in ("smolvla", "fuse")}
-    image_side = policies["smolvla"][0].config.resize_imgs_with_padding[0]
-    raw = make_batch(batch_size, image_side)
-    batches = {kind: pre({**raw}) for kind, (_, pre) in policies.items()}
+        make_tiny_backbone(backbone, size=size, backbone=backbone_type)
+    policies = {
+        kind: build(kind, backbone, encoders, device, backbone_type=backbone_type)
+        for kind in ("bare", "fuse")
+    }
+    raw = make_batch(batch_size, image_side(policies["bare"][0].config))
+    # One preprocessed batch for both (the bare policy ignores FuSe's keys).
+    batch = policies["fuse"][1]({**raw})
+    batches = {kind: batch for kind in policies}
     observations = {kind: {k: v for k, v in b.items() if k != "action"} for kind, b in batches.items()}
     optimizers = {
         kind: torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=1e-4)
@@ -253,7 +298,7 @@ def run(
     fuse_config = policies["fuse"][0].config
     defaults = {name: getattr(fuse_config, name) for name in mode_overrides("masked:7")}
     # Every measured variant: SmolVLA, then each FuSe mode (one model, its mode's fields set per step).
-    variants = [("smolvla", "smolvla", {})] + [
+    variants = [("bare", "bare", {})] + [
         (f"fuse {mode}", "fuse", {**defaults, **mode_overrides(mode)}) for mode in modes
     ]
     measures = ("train", "act", "train_cpu", "act_cpu")
@@ -273,21 +318,25 @@ def run(
     names = [name for name, _, _ in variants]
     peaks = {}
     if memory:
-        peaks["smolvla"] = peak_memory_mb("smolvla", backbone, encoders, device, batch_size)
+        peaks["bare"] = peak_memory_mb(
+            "bare", backbone, encoders, device, batch_size, "default", backbone_type
+        )
         for mode in modes:
-            peaks[f"fuse {mode}"] = peak_memory_mb("fuse", backbone, encoders, device, batch_size, mode)
+            peaks[f"fuse {mode}"] = peak_memory_mb(
+                "fuse", backbone, encoders, device, batch_size, mode, backbone_type
+            )
     params = {
         kind: sum(p.numel() for p in policy.parameters()) / 1e6 for kind, (policy, _) in policies.items()
     }
 
     def row(measure: str, values: dict[str, float], digits: int) -> str:
-        base = values["smolvla"]
+        base = values["bare"]
         cells = [f"{base:.{digits}f}"] + [
             f"{values[name]:.{digits}f} ({values[name] / base:.2f}x)" for name in names[1:]
         ]
-        return f"| {size} | {encoders} | {measure} | " + " | ".join(cells) + " |"
+        return f"| {backbone_type} {size} | {encoders} | {measure} | " + " | ".join(cells) + " |"
 
-    rows = [f"| backbone | encoders | measure | SmolVLA | {' | '.join(names[1:])} |"]
+    rows = [f"| backbone | encoders | measure | bare {backbone_type} | {' | '.join(names[1:])} |"]
     rows.append("| --- " * (4 + len(modes)) + "|")
     units = [("train", "train step (s)"), ("act", "select_action (s)")]
     if device == "cpu":  # on a shared CPU the process's own CPU time is the steadier figure
@@ -312,10 +361,10 @@ def check_cost(size: str, encoders: str, batch_size: int, reps: int, device: str
 
     from lerobot.processor import TransitionKey
 
-    from lerobot_fuse.policy.input_checks import FuseInputCheckProcessorStep
     from lerobot_fuse.backbones.tiny_backbone import make_tiny_backbone
+    from lerobot_fuse.policy.input_checks import FuseInputCheckProcessorStep
 
-    backbone = workdir / f"backbone_{size}"
+    backbone = workdir / f"smolvla_{size}"
     if not (backbone / "config.json").exists():
         make_tiny_backbone(backbone, size=size)
     policy, checked = build("fuse", backbone, encoders, device)
@@ -351,6 +400,7 @@ def check_cost(size: str, encoders: str, batch_size: int, reps: int, device: str
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--backbones", nargs="+", default=["smolvla"], choices=["smolvla", "pi0", "pi05"])
     parser.add_argument("--sizes", nargs="+", default=["tiny"], choices=["tiny", "base"])
     parser.add_argument("--encoders", nargs="+", default=["small", "paper"], choices=["small", "paper"])
     parser.add_argument("--batch", type=int, default=2)
@@ -377,27 +427,28 @@ def main() -> None:
         f"device={args.device} batch={args.batch} reps={args.reps} torch_threads={torch.get_num_threads()}",
         flush=True,
     )
-    for size in args.sizes:
-        for encoders in args.encoders:
-            if args.input_checks:
-                rows = [
-                    "| backbone | encoders | measure | SmolVLA | FuSe | FuSe / SmolVLA |",
-                    "| --- " * 6 + "|",
-                ]
-                rows += check_cost(size, encoders, args.batch, args.reps, args.device, args.workdir)
-            else:
-                rows = run(
-                    size,
-                    encoders,
-                    args.batch,
-                    args.reps,
-                    args.device,
-                    args.workdir,
-                    args.fuse_modes,
-                    memory=not args.no_memory,
-                )
-            for row in rows:
-                print(row, flush=True)
+    runs = [(b, s, e) for b in args.backbones for s in args.sizes for e in args.encoders]
+    for backbone_type, size, encoders in runs:
+        if args.input_checks:
+            rows = [
+                "| backbone | encoders | measure | SmolVLA | FuSe | FuSe / SmolVLA |",
+                "| --- " * 6 + "|",
+            ]
+            rows += check_cost(size, encoders, args.batch, args.reps, args.device, args.workdir)
+        else:
+            rows = run(
+                size,
+                encoders,
+                args.batch,
+                args.reps,
+                args.device,
+                args.workdir,
+                args.fuse_modes,
+                memory=not args.no_memory,
+                backbone_type=backbone_type,
+            )
+        for row in rows:
+            print(row, flush=True)
 
 
 if __name__ == "__main__":

@@ -30,6 +30,28 @@ def backbone_dir(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def tiny_backbones(tmp_path_factory, backbone_dir):
+    """Tiny checkpoint directory of a backbone type, written once per session on first use."""
+    from lerobot_fuse.backbones.tiny_backbone import make_tiny_backbone
+
+    directories = {"smolvla": backbone_dir}
+
+    def get(backbone_type: str) -> Path:
+        if backbone_type not in directories:
+            out = tmp_path_factory.mktemp(f"tiny_{backbone_type}")
+            directories[backbone_type] = make_tiny_backbone(out, backbone=backbone_type)
+        return directories[backbone_type]
+
+    return get
+
+
+@pytest.fixture
+def backbone_type() -> str:
+    """The backbone of `make_policy`; a test parameterises it to run on every backbone."""
+    return "smolvla"
+
+
+@pytest.fixture(scope="session")
 def dataset_root(tmp_path_factory) -> Path:
     return write_tiny_dataset(tmp_path_factory.mktemp("data") / "fuse_tiny")
 
@@ -43,14 +65,16 @@ def standard(tmp_path_factory):
 
 
 @pytest.fixture
-def make_policy(backbone_dir):
-    """Builds a tiny FusePolicy (and its processors) with config overrides."""
+def make_policy(tiny_backbones, backbone_type):
+    """Builds a tiny FusePolicy (and its processors) on `backbone_type` with config overrides."""
     from lerobot_fuse.policy.modeling_fuse import FusePolicy
     from lerobot_fuse.policy.processor_fuse import make_fuse_pre_post_processors
 
     def build(seed: int = 0, language_table_path: str | None = None, **overrides):
         torch.manual_seed(seed)
-        config = tiny_config(backbone_dir, language_table_path=language_table_path, **overrides)
+        overrides.setdefault("backbone_type", backbone_type)
+        directory = tiny_backbones(overrides["backbone_type"])
+        config = tiny_config(directory, language_table_path=language_table_path, **overrides)
         policy = FusePolicy(config)
         preprocessor, postprocessor = make_fuse_pre_post_processors(config, dataset_stats=None)
         return policy, preprocessor, postprocessor

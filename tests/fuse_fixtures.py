@@ -11,6 +11,8 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot_fuse.language import InstructionEntry, LanguageTable, button_commands, template_commands
 from lerobot_fuse.backbones.tiny_backbone import CPU_FUSE_OVERRIDES
 
+# Every registered backbone; tests parameterised over `backbone_type` run once per entry.
+BACKBONE_TYPES = ("smolvla", "pi0", "pi05")
 CAMERA = "observation.images.primary"
 TACTILE = ("observation.tactile.left", "observation.tactile.right")
 WAVEFORM = "observation.audio.waveform"

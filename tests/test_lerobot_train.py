@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from fuse_fixtures import SAMPLE_RATE, raw_batch
+from fuse_fixtures import BACKBONE_TYPES, SAMPLE_RATE, raw_batch
 
 from lerobot_fuse.backbones.tiny_backbone import cpu_policy_flags
 
@@ -23,10 +23,13 @@ def run_train(args: list[str]) -> str:
     return output
 
 
-def two_step_args(backbone_dir: Path, dataset_root: Path, out: Path) -> list[str]:
+def two_step_args(
+    backbone_dir: Path, dataset_root: Path, out: Path, backbone_type: str = "smolvla"
+) -> list[str]:
     """lerobot-train arguments of two FuSe steps on the tiny data set, offline, on CPU."""
     return [
         "--policy.type=fuse",
+        f"--policy.backbone_type={backbone_type}",
         f"--policy.backbone_path={backbone_dir}",
         "--dataset.repo_id=local/fuse_tiny",
         f"--dataset.root={dataset_root}",
@@ -43,10 +46,12 @@ def two_step_args(backbone_dir: Path, dataset_root: Path, out: Path) -> list[str
     ]
 
 
-@pytest.fixture(scope="module")
-def trained_run(backbone_dir, dataset_root, tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("runs") / "fuse"
-    output = run_train(two_step_args(backbone_dir, dataset_root, out))
+@pytest.fixture(scope="module", params=BACKBONE_TYPES)
+def trained_run(request, tiny_backbones, dataset_root, tmp_path_factory) -> Path:
+    """A two-step lerobot-train run on each backbone."""
+    backbone_type = request.param
+    out = tmp_path_factory.mktemp("runs") / f"fuse_{backbone_type}"
+    output = run_train(two_step_args(tiny_backbones(backbone_type), dataset_root, out, backbone_type))
     for part in ("loss_bc:", "loss_generative:", "loss_contrastive:"):
         assert part in output
     assert "FuSe ignores data set features it has no encoder for: observation.imu" in output
@@ -88,6 +93,8 @@ def test_resume_continues_the_run(trained_run):
 def test_finetune_from_a_fuse_checkpoint(trained_run, dataset_root, tmp_path):
     from safetensors.torch import load_file
 
+    if not trained_run.name.endswith("smolvla"):
+        pytest.skip("finetuning from a FuSe checkpoint is backbone-neutral; checked on SmolVLA only")
     checkpoint = trained_run / "checkpoints" / "000002" / "pretrained_model"
     out = tmp_path / "finetune"
     run_train(

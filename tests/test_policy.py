@@ -2,7 +2,7 @@
 
 import pytest
 import torch
-from fuse_fixtures import CAMERA, TACTILE, TASKS, VALID, WAVEFORM, raw_batch
+from fuse_fixtures import BACKBONE_TYPES, CAMERA, TACTILE, TASKS, VALID, WAVEFORM, raw_batch
 
 from lerobot_fuse.language import COMMAND_ORDER
 from lerobot_fuse.policy.modeling_fuse import FusePolicy
@@ -13,6 +13,7 @@ def _fixed(batch_size: int, chunk: int = 4):
     return torch.randn(batch_size, chunk, 7, generator=generator), torch.rand(batch_size, generator=generator)
 
 
+@pytest.mark.parametrize("backbone_type", BACKBONE_TYPES)
 def test_loss_has_three_reported_parts_that_add_up(make_policy, table_path):
     policy, pre, _ = make_policy(language_table_path=table_path, beta=0.5, lambda_=2.0)
     loss, info = policy.forward(pre(raw_batch(3)))
@@ -38,6 +39,7 @@ def test_thirty_steps_on_one_batch_lower_each_loss(make_policy, table_path):
         assert last[part] < 0.8 * first[part], (part, first[part], last[part])
 
 
+@pytest.mark.parametrize("backbone_type", BACKBONE_TYPES)
 def test_describe_reproduces_memorised_descriptions(make_policy, table_path):
     tasks = ["Grab the silver keys.", "Grab the yellow block."]
     policy, pre, _ = make_policy(language_table_path=table_path, lambda_=0.0, sample_instructions=False)
@@ -56,6 +58,7 @@ def test_describe_reproduces_memorised_descriptions(make_policy, table_path):
     assert policy.describe(observation, sensors=("visual", "tactile")) == [TASKS[t][both] for t in tasks]
 
 
+@pytest.mark.parametrize("backbone_type", BACKBONE_TYPES)
 def test_save_load_round_trip_gives_same_loss_and_actions(make_policy, table_path, tmp_path):
     policy, pre, _ = make_policy(language_table_path=table_path)
     policy.eval()
@@ -75,14 +78,17 @@ def test_save_load_round_trip_gives_same_loss_and_actions(make_policy, table_pat
     assert loaded.config.sensor_features.keys() == policy.config.sensor_features.keys()
 
 
-def test_backbone_weights_are_loaded_and_new_modules_are_reported(make_policy, backbone_dir, caplog):
+@pytest.mark.parametrize("backbone_type", BACKBONE_TYPES)
+def test_backbone_weights_are_loaded_and_new_modules_are_reported(make_policy, backbone_type, tiny_backbones, caplog):
     from safetensors.torch import load_file
 
     with caplog.at_level("INFO"):
         policy, _, _ = make_policy()
-    saved = load_file(str(backbone_dir / "model.safetensors"))
+    saved = load_file(str(tiny_backbones(backbone_type) / "model.safetensors"))
     key = "model.action_out_proj.weight"
-    assert torch.equal(policy.model.backbone.flow.state_dict()["action_out_proj.weight"], saved[key])
+    backbone = policy.model.backbone
+    module = getattr(backbone, backbone.module_name)  # LeRobot's own module, keys as in the checkpoint
+    assert torch.equal(module.state_dict()["action_out_proj.weight"], saved[key])
     assert len(policy.backbone_load_report["loaded"]) == len(saved)
     message = next(r.message for r in caplog.records if "backbone tensors loaded" in r.message)
     new_modules = message.split("new modules (random init): ")[1]
@@ -94,9 +100,11 @@ def test_backbone_weights_are_loaded_and_new_modules_are_reported(make_policy, b
         "decoder",
     }
     scratch, _, _ = make_policy(seed=1, load_backbone_weights=False)
-    assert not torch.equal(scratch.model.backbone.flow.state_dict()["action_out_proj.weight"], saved[key])
+    module = getattr(scratch.model.backbone, scratch.model.backbone.module_name)
+    assert not torch.equal(module.state_dict()["action_out_proj.weight"], saved[key])
 
 
+@pytest.mark.parametrize("backbone_type", BACKBONE_TYPES)
 def test_required_sensor_missing_is_named(make_policy, table_path):
     policy, pre, _ = make_policy(language_table_path=table_path)
     batch = pre(raw_batch(2))
@@ -105,6 +113,7 @@ def test_required_sensor_missing_is_named(make_policy, table_path):
         policy.forward(batch)
 
 
+@pytest.mark.parametrize("backbone_type", BACKBONE_TYPES)
 def test_optional_sensor_missing_is_masked(make_policy, table_path):
     policy, pre, _ = make_policy(language_table_path=table_path, optional_sensors=["audio"])
     raw = raw_batch(2)
