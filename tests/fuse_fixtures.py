@@ -8,8 +8,8 @@ import numpy as np
 import torch
 from lerobot.configs import FeatureType, PolicyFeature
 
-from lerobot_fuse.language import InstructionEntry, LanguageTable, button_commands, template_commands
 from lerobot_fuse.backbones.tiny_backbone import CPU_FUSE_OVERRIDES
+from lerobot_fuse.language import InstructionEntry, LanguageTable, button_commands, template_commands
 
 # Every registered backbone; tests parameterised over `backbone_type` run once per entry.
 BACKBONE_TYPES = ("smolvla", "pi0", "pi05")

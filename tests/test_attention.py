@@ -24,6 +24,20 @@ def test_rule_table_on_a_small_prefix():
     assert not full[0, :4, 4:].any()  # the prefix never attends to actions
 
 
+def test_suffix_blocks_express_pi0s_state_then_bidirectional_actions():
+    roles = torch.tensor([Role.CONTEXT, Role.CONTEXT, Role.READOUT])
+    visible = torch.tensor([[True, False, True]])
+    # pi0's suffix: a state token (its own block), then one block of three action tokens.
+    full = with_action_suffix(prefix_attention(visible, roles), visible, roles, [True, True, False, False])
+    suffix = full[0, 3:]
+    assert torch.equal(suffix[:, :3], torch.tensor([[1, 0, 0]] * 4, dtype=torch.bool))  # no readouts
+    assert torch.equal(
+        suffix[:, 3:],
+        torch.tensor([[1, 0, 0, 0], [1, 1, 1, 1], [1, 1, 1, 1], [1, 1, 1, 1]], dtype=torch.bool),
+    )
+    assert not full[0, :3, 3:].any()
+
+
 def _actions(policy, batch):
     torch.manual_seed(123)
     noise = torch.randn(batch["observation.state"].shape[0], policy.config.chunk_size, 7)

@@ -81,3 +81,31 @@ def test_grounding_reads_the_input_of_the_last_vlm_layer_and_restores_it(cpu_bac
         assert len(inner.get_vlm_model().text_model.layers) == len(layers) - 1 == inner.num_vlm_layers
     assert policy.model.vlm_with_expert.get_vlm_model().text_model.layers is layers
     assert policy.model.vlm_with_expert.num_vlm_layers == len(layers)
+
+
+@pytest.mark.parametrize("backbone_type", ["pi0", "pi05"])
+def test_paligemma_checkpoints_load_with_lerobots_own_loader(backbone_type, tmp_path):
+    from lerobot_fuse.backbones import backbone_spec
+    from lerobot_fuse.backbones.paligemma import SIZES_FILE, TOKENIZER_SUBDIR
+    from lerobot_fuse.cli import main
+
+    tiny = tmp_path / "tiny"
+    assert main(["make-tiny-backbone", str(tiny), "--backbone", backbone_type]) == 0
+    assert PreTrainedConfig.from_pretrained(tiny).type == backbone_type
+    assert (tiny / SIZES_FILE).is_file() and (tiny / TOKENIZER_SUBDIR / "tokenizer.json").is_file()
+    adapter = backbone_spec(backbone_type).adapter_class()
+    policy = adapter.load_bare_policy(tiny)
+    saved = load_file(tiny / "model.safetensors")
+    assert (
+        set(policy.state_dict()) == set(saved) and 0.2e6 < sum(p.numel() for p in policy.parameters()) < 1e6
+    )
+    # The published size: config only, LeRobot's own variants (and so its own classes).
+    base = tmp_path / "base"
+    assert main(["make-tiny-backbone", str(base), "--backbone", backbone_type, "--size", "base"]) == 0
+    config = PreTrainedConfig.from_pretrained(base)
+    assert (config.paligemma_variant, config.image_resolution) == ("gemma_2b", (224, 224))
+    assert not (base / "model.safetensors").exists() and not (base / SIZES_FILE).exists()
+    with pytest.raises(SystemExit, match="only the SmolVLA backbone"):
+        main(
+            ["make-tiny-backbone", str(tmp_path / "g"), "--backbone", backbone_type, "--grounding-steps", "1"]
+        )

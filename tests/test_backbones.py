@@ -60,7 +60,7 @@ def test_fuse_without_new_sensors_is_the_bare_backbone(backbone_type, make_polic
     spec = backbone_spec(backbone_type)
     bare = spec.adapter_class().load_bare_policy(tiny_backbones(backbone_type), device="cpu").eval()
     batch = pre(_without_new_sensors(raw_batch(3)))
-    width = getattr(bare.config, "max_action_dim")
+    width = bare.config.max_action_dim
     generator = torch.Generator().manual_seed(5)
     noise = torch.randn(3, policy.config.chunk_size, width, generator=generator)
     time = torch.rand(3, generator=generator) * 0.9 + 0.05

@@ -46,8 +46,8 @@ def test_every_subcommand_is_registered():
 
 def test_recipe_tiny_model_size_and_the_package_cpu_flags_give_the_same_policy():
     # One definition (configs/model_size/tiny.yaml) reached two ways: the recipe and cpu_policy_flags().
-    from lerobot_fuse.recipes.compose import recipe_args
     from lerobot_fuse.backbones.tiny_backbone import CPU_FUSE_OVERRIDES, cpu_policy_flags
+    from lerobot_fuse.recipes.compose import recipe_args
 
     args = recipe_args(["model_size=tiny"])
     flags = cpu_policy_flags(audio_sample_rate=8000)

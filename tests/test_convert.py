@@ -14,6 +14,7 @@ import pyarrow.parquet as pq
 import pytest
 from convert_fixtures import FULL_LANG, MIC_SAMPLES, make_build, rewrite_record
 
+from lerobot_fuse.backbones.tiny_backbone import cpu_policy_flags
 from lerobot_fuse.cli import main as cli_main
 from lerobot_fuse.convert.records import RecordError, decode_image, iter_records
 from lerobot_fuse.convert.tfds_build import FeatureSpec, TfdsBuild
@@ -25,7 +26,6 @@ from lerobot_fuse.language import (
     template_commands,
 )
 from lerobot_fuse.sensor_files import SensorFiles, load_frame
-from lerobot_fuse.backbones.tiny_backbone import cpu_policy_flags
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 

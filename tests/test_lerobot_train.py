@@ -144,12 +144,13 @@ def test_describe_command_matches_the_policy(trained_run, dataset_root):
             "--sensors=tactile,audio",
         ],
         capture_output=True,
-        text=True,
         env=env,
         timeout=300,
     )
-    assert result.returncode == 0, result.stderr[-3000:]
-    lines = [line for line in result.stdout.split("\n") if line.startswith("frame ")]
+    assert result.returncode == 0, result.stderr.decode()[-3000:]
+    # Bytes, not text mode: an untrained decoder may emit a carriage return, which text mode turns into a
+    # line break.
+    lines = [line for line in result.stdout.decode().split("\n") if line.startswith("frame ")]
     assert lines == [
         f"frame {r['frame']} (episode {r['episode']}, task {r['task']!r}): {r['description']}"
         for r in records

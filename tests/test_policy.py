@@ -79,7 +79,9 @@ def test_save_load_round_trip_gives_same_loss_and_actions(make_policy, table_pat
 
 
 @pytest.mark.parametrize("backbone_type", BACKBONE_TYPES)
-def test_backbone_weights_are_loaded_and_new_modules_are_reported(make_policy, backbone_type, tiny_backbones, caplog):
+def test_backbone_weights_are_loaded_and_new_modules_are_reported(
+    make_policy, backbone_type, tiny_backbones, caplog
+):
     from safetensors.torch import load_file
 
     with caplog.at_level("INFO"):

@@ -149,9 +149,9 @@ def test_policy_loss_is_the_same_on_both_layouts(recorded, backbone_dir):
     from lerobot.datasets.factory import resolve_delta_timestamps
     from lerobot.policies.factory import make_policy
 
+    from lerobot_fuse.backbones.tiny_backbone import CPU_FUSE_OVERRIDES
     from lerobot_fuse.policy import FuseConfig
     from lerobot_fuse.policy.processor_fuse import make_fuse_pre_post_processors
-    from lerobot_fuse.backbones.tiny_backbone import CPU_FUSE_OVERRIDES
 
     losses = {}
     for layout, root in recorded.items():

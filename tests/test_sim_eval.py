@@ -1,4 +1,4 @@
-"""`lerobot-eval` runs a FuSe policy (tiny backbone) on fuse_sim: record -> lerobot-train -> lerobot-eval."""
+"""`lerobot-eval` runs a FuSe policy (each tiny backbone) on fuse_sim: record -> lerobot-train -> lerobot-eval."""
 
 from __future__ import annotations
 
@@ -9,9 +9,11 @@ import sys
 from pathlib import Path
 
 import av
+import pytest
+from fuse_fixtures import BACKBONE_TYPES
 
-from lerobot_fuse.sim.recorder import record_dataset
 from lerobot_fuse.backbones.tiny_backbone import cpu_policy_flags
+from lerobot_fuse.sim.recorder import record_dataset
 
 BIN = Path(sys.executable).parent
 TINY_POLICY_ARGS = cpu_policy_flags()
@@ -25,15 +27,26 @@ def _run(command: list[str]) -> str:
     return output
 
 
-def test_lerobot_eval_runs_a_fuse_policy_trained_on_recorded_sim_data(backbone_dir, tmp_path):
-    data = tmp_path / "data"
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> Path:
+    data = tmp_path_factory.mktemp("sim") / "data"
     record_dataset("tabletop", 2, data, repo_id="sim/tabletop", progress=False)
+    return data
+
+
+@pytest.mark.parametrize("backbone_type", BACKBONE_TYPES)
+def test_lerobot_eval_runs_a_fuse_policy_trained_on_recorded_sim_data(
+    backbone_type, tiny_backbones, recorded, tmp_path
+):
+    data = recorded
     train = tmp_path / "train"
-    _run(
+    output = _run(
         [
             str(BIN / "lerobot-train"),
             "--policy.type=fuse",
-            f"--policy.backbone_path={backbone_dir}",
+            f"--policy.backbone_type={backbone_type}",
+            f"--policy.backbone_path={tiny_backbones(backbone_type)}",
+            "--log_freq=1",
             "--dataset.repo_id=sim/tabletop",
             f"--dataset.root={data}",
             "--steps=2",
@@ -47,6 +60,8 @@ def test_lerobot_eval_runs_a_fuse_policy_trained_on_recorded_sim_data(backbone_d
             *TINY_POLICY_ARGS,
         ]
     )
+    for part in ("loss_bc:", "loss_generative:", "loss_contrastive:"):
+        assert part in output
     checkpoint = train / "checkpoints" / "000002" / "pretrained_model"
     config = json.loads((checkpoint / "config.json").read_text())
     # The policy routed the simulator's tactile and audio keys to its sensor encoders.
