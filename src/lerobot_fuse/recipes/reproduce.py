@@ -169,8 +169,8 @@ def _make_backbone(run: Run) -> None:
 
     A backbone without its completion marker (an interrupted grounding) is rebuilt.
     """
-    from lerobot_fuse.sim.env import STATE_DIM
     from lerobot_fuse.backbones.tiny_backbone import make_tiny_backbone
+    from lerobot_fuse.sim.env import STATE_DIM
 
     marker = run.backbone / ".complete"
     if marker.is_file():
