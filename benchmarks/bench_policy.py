@@ -401,7 +401,7 @@ def check_cost(size: str, encoders: str, batch_size: int, reps: int, device: str
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--backbones", nargs="+", default=["smolvla"], choices=["smolvla", "pi0", "pi05"])
-    parser.add_argument("--sizes", nargs="+", default=["tiny"], choices=["tiny", "base"])
+    parser.add_argument("--sizes", nargs="+", default=["tiny"], choices=["tiny", "cpu", "base"])
     parser.add_argument("--encoders", nargs="+", default=["small", "paper"], choices=["small", "paper"])
     parser.add_argument("--batch", type=int, default=2)
     parser.add_argument("--reps", type=int, default=3)

@@ -424,6 +424,29 @@ class PaliGemmaBackbone(Backbone):
         return actions[..., : self.action_dim]
 
 
+# Sized presets of `make-tiny-backbone --backbone pi0|pi05 --size`: (sizes, image side). `cpu` is a
+# benchmark size where the backbone, not FuSe's encoders, dominates: 196 image tokens per camera at 224,
+# 4 Gemma layers of width 256, about 8M parameters.
+PRESETS = {
+    "tiny": (PaliGemmaSizes(), 64),
+    "cpu": (
+        PaliGemmaSizes(
+            width=256,
+            depth=4,
+            mlp_dim=1024,
+            head_dim=32,
+            expert_width=128,
+            expert_mlp_dim=512,
+            vision_width=128,
+            vision_depth=4,
+            vision_mlp_dim=512,
+            vision_heads=4,
+        ),
+        224,
+    ),
+}
+
+
 def write_tiny_checkpoint(
     policy_class: type,
     config_class: type,
@@ -436,7 +459,7 @@ def write_tiny_checkpoint(
     """Writes a PI0/PI05 checkpoint with `save_pretrained` of the policy class, and a local tokenizer.
 
     ``tiny``: `PaliGemmaSizes()` (about 0.3M parameters, 16 image tokens per camera at 64x64), weights
-    included. ``base``: LeRobot's default config (gemma_2b + gemma_300m, SigLIP So400m at 224), config
+    included; ``cpu``: `PRESETS["cpu"]`, for benchmarks. ``base``: LeRobot's default config (gemma_2b + gemma_300m, SigLIP So400m at 224), config
     only: 3B random float32 weights would be 13 GB of noise; FuSe builds them with
     ``load_backbone_weights=false``, and the published ``lerobot/pi0_base`` holds the real ones.
     """
@@ -448,7 +471,9 @@ def write_tiny_checkpoint(
     out_dir.mkdir(parents=True, exist_ok=True)
     tokenizer = build_tokenizer(1024)
     tokenizer.save_pretrained(out_dir / TOKENIZER_SUBDIR)
-    resolution = 64 if size == "tiny" else 224
+    if size not in (*PRESETS, "base"):
+        raise ValueError(f"--size for pi0/pi05 must be one of {[*PRESETS, 'base']}, found {size!r}")
+    sizes, resolution = PRESETS.get(size, (None, 224))
     features = {
         **{
             f"observation.images.{camera}": PolicyFeature(FeatureType.VISUAL, (3, resolution, resolution))
@@ -465,10 +490,8 @@ def write_tiny_checkpoint(
     if size == "base":
         config_class(**values).save_pretrained(out_dir)
         return out_dir
-    if size != "tiny":
-        raise ValueError(f"--size for pi0/pi05 must be 'tiny' or 'base', found {size!r}")
-    config = config_class(**values, chunk_size=4, n_action_steps=4, image_resolution=(64, 64))
+    config = config_class(**values, chunk_size=4, n_action_steps=4, image_resolution=(resolution, resolution))
     torch.manual_seed(seed)
-    policy = policy_class(config, sizes=PaliGemmaSizes(vocab_size=len(tokenizer)))
+    policy = policy_class(config, sizes=dataclasses.replace(sizes, vocab_size=len(tokenizer)))
     policy.save_pretrained(out_dir)
     return out_dir

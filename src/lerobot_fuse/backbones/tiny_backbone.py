@@ -314,7 +314,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("out_dir", type=Path)
     parser.add_argument("--backbone", choices=BACKBONE_CHOICES, default="smolvla")
     parser.add_argument(
-        "--size", choices=sorted(SIZES), default="tiny", help="pi0/pi05: tiny or base (config only)"
+        "--size", choices=sorted(SIZES), default="tiny", help="pi0/pi05: tiny, cpu or base (config only)"
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
