@@ -352,7 +352,8 @@ def aggregate_with_sensor_files(
     aggregated episodes, in data order, are matched to the inputs' episodes in input order and data
     order, and each pair must agree in length and tasks. Inputs with no sensor files (vision-only, or
     the row layout) aggregate exactly as with `aggregate_datasets` alone; inputs that mix the two
-    layouts are refused before anything is written.
+    layouts are refused before anything is written. The inputs' ``meta/fuse_language.json`` tables
+    (keyed by task) are merged into one (`_merge_language_tables`).
 
     Args:
         repo_ids: Repo ids of the inputs (as `aggregate_datasets` takes them).
@@ -378,12 +379,44 @@ def aggregate_with_sensor_files(
         )
     sources = _sensor_sources(roots)
     aggregate_datasets(list(repo_ids), aggr_repo_id, roots=roots, aggr_root=aggr_root, **aggregate_kwargs)
+    _merge_language_tables(roots, aggr_root)
     if not sources:
         return aggr_root
     inputs = [(files, row) for files in sources for row in _episode_table(files.root)]
     mapping = _match_episodes("aggregate_with_sensor_files", inputs, aggr_root, _episode_table(aggr_root))
     _carry_sensor_files(mapping, aggr_root)
     return aggr_root
+
+
+def _merge_language_tables(roots: list[Path], target_root: Path) -> None:
+    """Writes the union of the inputs' language tables to `target_root` (none when no input has one).
+
+    Entries are keyed by task; the first input that has a task gives its entry (as in a conversion,
+    where the first episode that carries an instruction decides it), and the instruction order is
+    that of the inputs in turn. Extra keys that are mappings (the converter's ``origin``) are merged key by
+    key the same way; other extras come from the first table.
+    """
+    from lerobot_fuse.language import LANGUAGE_TABLE_PATH, LanguageTable
+
+    tables = [
+        LanguageTable.load(root / LANGUAGE_TABLE_PATH)
+        for root in roots
+        if (root / LANGUAGE_TABLE_PATH).is_file()
+    ]
+    if not tables:
+        return
+    merged = LanguageTable(extra=dict(tables[0].extra))
+    for table in tables:
+        for task, entry in table.instructions.items():
+            if task not in merged.instructions:
+                merged.add(task, entry)
+        for key, value in table.extra.items():
+            if isinstance(value, dict) and isinstance(merged.extra.get(key), dict):
+                merged.extra[key] = {**value, **merged.extra[key]}
+    for key, value in merged.extra.items():
+        if isinstance(value, dict):
+            merged.extra[key] = dict(sorted(value.items()))
+    merged.save(target_root / LANGUAGE_TABLE_PATH)
 
 
 def _sensor_sources(roots: list[Path]) -> list[SensorFiles]:

@@ -61,7 +61,7 @@ def check_conversion(
 
     from lerobot_fuse.sensor_files import load_frame
 
-    from .widowx import _episode_frames
+    from .writer import episode_frames
 
     root = Path(root)
     state = read_state(root)
@@ -135,7 +135,7 @@ def check_conversion(
         if payload is None:
             report.mismatches.append(f"{entry['source']}: cannot be read back from the source")
             continue
-        expected_frames = _episode_frames(plan, decode_episode(payload, build.specs, plan.wanted()))
+        expected_frames = episode_frames(plan, decode_episode(payload, build.specs, plan.wanted()))
         start = int(dataset.meta.episodes[entry["episode_index"]]["dataset_from_index"])
         for t, expected in enumerate(expected_frames):
             item = load_frame(dataset, start + t)
