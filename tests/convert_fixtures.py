@@ -249,6 +249,54 @@ def rewrite_record(shard: Path, record_index: int, edit) -> None:
         raise RuntimeError(f"rewriting {shard} failed:\n{proc.stderr[-5000:]}")
 
 
+# Runs `lerobot-fuse ARGS...` and kills the process (SIGKILL: no finalizer, no flush) right after the
+# N-th episode's sensor files are written, i.e. when LeRobot has saved the episode but the converter
+# has not committed it. The fault is injected here, in the test's subprocess, not in the converter.
+_KILL_AFTER_EPISODES = """
+import os, signal, sys
+from lerobot_fuse.sensor_files import SensorFiles
+limit, args = int(sys.argv[1]), sys.argv[2:]
+written = SensorFiles.write_episode
+calls = []
+def write_then_die(self, episode, values):
+    written(self, episode, values)
+    calls.append(episode)
+    if len(calls) >= limit:
+        os.kill(os.getpid(), signal.SIGKILL)
+SensorFiles.write_episode = write_then_die
+from lerobot_fuse.cli import main
+sys.exit(main(args))
+"""
+
+
+def run_cli(args: list[str], kill_after_episodes: int | None = None) -> subprocess.CompletedProcess:
+    """Runs the project's command line in a subprocess, optionally killed after N written episodes.
+
+    The command runs in its own session; once it has exited, whatever it left behind in that session
+    (a killed run orphans datatrove's multiprocessing manager) is killed too, by the session's id.
+    """
+    import signal
+    import tempfile
+
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    if kill_after_episodes is None:
+        command = [sys.executable, "-m", "lerobot_fuse.cli", *args]
+    else:
+        command = [sys.executable, "-c", _KILL_AFTER_EPISODES, str(kill_after_episodes), *args]
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(command, env=env, stdout=out, stderr=err, text=True, start_new_session=True)
+        try:
+            returncode = proc.wait(timeout=300)
+        finally:
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:  # nothing left in the session
+                pass
+        out.seek(0)
+        err.seek(0)
+        return subprocess.CompletedProcess(command, returncode, out.read(), err.read())
+
+
 def features_json(build_dir: Path) -> dict:
     return json.loads((build_dir / "features.json").read_text())
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from convert_fixtures import FULL_LANG, MIC_SAMPLES, make_build, rewrite_record
+from convert_fixtures import FULL_LANG, MIC_SAMPLES, make_build, rewrite_record, run_cli
 
 from lerobot_fuse.cli import main as cli_main
 from lerobot_fuse.convert.records import RecordError, decode_image, iter_records
@@ -333,17 +333,6 @@ def test_bad_mapping_names_the_key(standard, tmp_path, capsys):
     assert not (tmp_path / "b").exists()
 
 
-def _run_cli(args: list[str], env_extra: dict | None = None) -> subprocess.CompletedProcess:
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", **(env_extra or {})}
-    return subprocess.run(
-        [sys.executable, "-m", "lerobot_fuse.cli", *args],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-
-
 def test_interrupted_then_resumed_equals_uninterrupted(standard, attributes_file, converted, tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -361,15 +350,15 @@ def test_interrupted_then_resumed_equals_uninterrupted(standard, attributes_file
         "--no-progress",
     ]
     args += ["--attributes", str(attributes_file), "--commit-every", "2"]
-    # A hard crash (no finalizers) after the 3rd episode: episodes 0-1 committed, episode 2 half-written.
-    crashed = _run_cli(args, {"LEROBOT_FUSE_CONVERT_CRASH_AFTER": "3"})
-    assert crashed.returncode == 17, crashed.stderr[-3000:]
+    # Killed (SIGKILL) after the 3rd episode is written: episodes 0-1 committed, episode 2 half-written.
+    crashed = run_cli(args, kill_after_episodes=3)
+    assert crashed.returncode == -9, crashed.stderr[-3000:]
     assert len(state_of(out)["episodes"]) == 2
     half = out / "data/chunk-000/file-001.parquet"
     assert half.is_file()
     with pytest.raises(Exception):  # noqa: B017 - the open parquet writer never wrote its footer
         pq.read_table(half)
-    resumed = _run_cli(args)
+    resumed = run_cli(args)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert "resumed after 2 episodes" in resumed.stdout
 

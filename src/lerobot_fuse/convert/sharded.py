@@ -31,7 +31,7 @@ from lerobot_fuse.language import LANGUAGE_TABLE_PATH
 from . import state as state_mod
 from .source import selected_shards
 from .tfds_build import TfdsBuild
-from .widowx import ConvertOptions, options_fingerprint, convert_widowx
+from .widowx import ConvertOptions, convert_widowx, options_fingerprint
 
 logger = logging.getLogger(__name__)
 

@@ -215,6 +215,9 @@ class EpisodeWriter:
             )
             if self.file_features:
                 SensorFiles.write_meta(self.root, self.file_features, self.plan.fps)
+            # Marks the folder as a conversion in progress (no commit yet): a run killed before its
+            # first commit is started afresh by the next run instead of refused as foreign content.
+            state_mod.write_state(self.root, self.state)
         else:  # new data, video and metadata files after the committed ones (see state.py)
             dataset = LeRobotDataset.resume(self.repo_id, root=self.root, **self._writer_kwargs())
         self._sensor_files = SensorFiles(self.root) if self.file_features else None
