@@ -2,11 +2,15 @@
 
 Writes a synthetic `digit_dataset` build with TensorFlow Datasets (in a subprocess; needs the `test`
 extra), converts it in this process, and reports the wall time split into stages measured in this
-same process: reading records (file I/O + CRC), decoding (protobuf parse + PNG/JPEG decode), staging
-images as PNG (LeRobot's `add_frame`), video encoding, video concatenation, parquet writing (including
-embedding the PNG bytes), statistics, commits, and the rest.
+same process: reading records (file I/O + CRC), decoding (protobuf parse + PNG/JPEG decode), feeding
+LeRobot's streaming video encoders (or, with --no-streaming, staging camera frames as PNG and encoding
+at episode end), waiting for the encoders, parquet writing, statistics, sensor files, commits, and the
+rest. With --tasks N the build is written in N or more shard files and converted as N datatrove tasks
+(--executor-workers at once) plus the merge; only the wall time is reported then (the tasks run in
+other processes).
 
-    .venv/bin/python benchmarks/bench_convert.py --episodes 6 --steps 20 --camera 160x120 --tactile 80x60
+    .venv/bin/python benchmarks/bench_convert.py --episodes 4 --steps 30 --camera 640x480 --tactile 320x240
+    .venv/bin/python benchmarks/bench_convert.py ... --tasks 2 --executor-workers 2
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from pathlib import Path
 
 BUILD_CODE = r"""
 import sys, numpy as np, tensorflow_datasets as tfds
-out, episodes, steps, cw, ch, tw, th = sys.argv[1], *map(int, sys.argv[2:8])
+out, episodes, steps, cw, ch, tw, th, shards = sys.argv[1], *map(int, sys.argv[2:9])
 def image(h, w, jpeg):
     return tfds.features.Image(shape=(h, w, 3), dtype=np.uint8, encoding_format="jpeg" if jpeg else "png")
 class DigitDataset(tfds.core.GeneratorBasedBuilder, skip_registration=True):
@@ -57,7 +61,7 @@ class DigitDataset(tfds.core.GeneratorBasedBuilder, skip_registration=True):
                 "action": rng.standard_normal(7).astype(np.float32), "language_instruction": "Grab the silver keys."}
                 for t in range(steps)], "episode_metadata": {"has_mic": True}}
 b = DigitDataset(data_dir=out)
-b.download_and_prepare()
+b.download_and_prepare(download_config=tfds.download.DownloadConfig(num_shards=shards or None))
 print(b.data_dir)
 """
 
@@ -92,7 +96,12 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--camera", type=parse_size, default=(160, 120), help="WxH of the two cameras")
     parser.add_argument("--tactile", type=parse_size, default=(80, 60), help="WxH of the DIGIT frames")
-    parser.add_argument("--workers", type=int, default=0)
+    parser.add_argument("--decode-workers", type=int, default=0)
+    parser.add_argument("--encoder-threads", type=int, default=None)
+    parser.add_argument("--no-streaming", action="store_true", help="PNG staging + encode at episode end")
+    parser.add_argument("--tasks", type=int, default=0, help="sharded: datatrove tasks (0: unsharded)")
+    parser.add_argument("--executor-workers", type=int, default=1, help="sharded: tasks at once")
+    parser.add_argument("--shards", type=int, default=0, help="shard files of the build (0: TFDS decides)")
     parser.add_argument("--tactile-storage", choices=["image", "video"], default="image")
     parser.add_argument("--workdir", type=Path, default=None)
     args = parser.parse_args()
@@ -103,7 +112,7 @@ def main() -> None:
     begin = time.perf_counter()
     proc = subprocess.run(
         [sys.executable, "-c", BUILD_CODE, str(workdir / "tfds"), str(args.episodes), str(args.steps),
-         str(cw), str(ch), str(tw), str(th)],
+         str(cw), str(ch), str(tw), str(th), str(max(args.shards, args.tasks))],
         env=env, capture_output=True, text=True, check=False,
     )  # fmt: skip
     if proc.returncode != 0:
@@ -111,57 +120,110 @@ def main() -> None:
     build_dir = Path(proc.stdout.strip().splitlines()[-1])
     print(f"source build: {build_dir} ({time.perf_counter() - begin:.1f} s to write with TFDS)")
 
-    from lerobot.datasets import dataset_writer
+    from lerobot.datasets import dataset_writer, video_utils
 
+    from lerobot_fuse import sensor_files
     from lerobot_fuse.convert import widowx
-
-    timer = Timer()
-    timer.wrap(dataset_writer, "_encode_video_worker", "video encode")
-    timer.wrap(dataset_writer, "concatenate_video_files", "video concat")
-    timer.wrap(dataset_writer, "write_image", "png staging (add_frame)")
-    timer.wrap(dataset_writer, "compute_episode_stats", "stats")
-    timer.wrap(dataset_writer.DatasetWriter, "_save_episode_data", "parquet write")
 
     options = widowx.ConvertOptions(
         src=build_dir,
         out=workdir / "out",
         repo_id="bench/widowx",
         splits=["train"],
-        workers=args.workers,
+        workers=args.decode_workers,
         overrides=[f"tactile_storage={args.tactile_storage}"],
         overwrite=True,
         progress=False,
+        streaming_encoding=not args.no_streaming,
+        encoder_threads=args.encoder_threads,
     )
+    if args.tasks:
+        run_sharded(options, args, workdir)
+        return
+
+    timer = Timer()
+    timer.wrap(dataset_writer, "_encode_video_worker", "video encode (episode end)")
+    timer.wrap(dataset_writer, "concatenate_video_files", "video concat")
+    timer.wrap(dataset_writer, "write_image", "png staging (add_frame)")
+    timer.wrap(dataset_writer, "compute_episode_stats", "stats")
+    timer.wrap(dataset_writer.DatasetWriter, "_save_episode_data", "parquet write")
+    timer.wrap(video_utils.StreamingVideoEncoder, "feed_frame", "feed video encoders (add_frame)")
+    timer.wrap(video_utils.StreamingVideoEncoder, "finish_episode", "wait for video encoders (streaming)")
+    timer.wrap(sensor_files.SensorFiles, "write_episode", "sensor files (.npy)")
+
+    import resource
+
+    cpu_before = resource.getrusage(resource.RUSAGE_SELF)
     result = widowx.convert_widowx(options)
+    cpu_after = resource.getrusage(resource.RUSAGE_SELF)
+    cpu = (cpu_after.ru_utime + cpu_after.ru_stime) - (cpu_before.ru_utime + cpu_before.ru_stime)
     total = result.seconds
     t = result.timings
     stages = {
-        "read (I/O + CRC)": t.read,
-        "decode (parse + image decode)": t.decode,
+        "wait for decoded episode": t.decode,
         **timer.seconds,
         "commit (finalize + snapshot)": t.commit,
     }
-    # add_frame's own time includes the PNG staging; save_episode's includes encode/parquet/stats.
-    stages["other add_frame (validation)"] = max(
-        0.0, t.frames - timer.seconds.get("png staging (add_frame)", 0.0)
+    # The writer's own totals include the wrapped LeRobot stages; what is left is reported as "other".
+    in_frames = ("png staging (add_frame)", "feed video encoders (add_frame)")
+    stages["other add_frame (frames, validation)"] = max(
+        0.0, t.frames - sum(timer.seconds.get(k, 0.0) for k in in_frames)
     )
-    inside_save = sum(
-        timer.seconds.get(k, 0.0) for k in ("video encode", "video concat", "stats", "parquet write")
+    in_save = (
+        "video encode (episode end)",
+        "video concat",
+        "stats",
+        "parquet write",
+        "wait for video encoders (streaming)",
+        "sensor files (.npy)",
     )
-    stages["other save_episode"] = max(0.0, t.save - inside_save)
+    stages["other save_episode"] = max(0.0, t.save - sum(timer.seconds.get(k, 0.0) for k in in_save))
     stages["rest (setup, LeRobot metadata, language)"] = max(0.0, total - sum(stages.values()))
 
     frames = result.frames
     print(
-        f"converted {sum(result.episodes.values())} episodes, {frames} frames "
-        f"(cameras {cw}x{ch}, tactile {tw}x{th}, tactile as {args.tactile_storage}, workers {args.workers})"
+        f"converted {sum(result.episodes.values())} episodes, {frames} frames (cameras {cw}x{ch}, tactile "
+        f"{tw}x{th}, tactile as {args.tactile_storage}, decode workers {args.decode_workers}, "
+        f"{'PNG staging' if args.no_streaming else 'streaming encoding'}, encoder threads {args.encoder_threads})"
     )
     print(
         f"wall {total:.2f} s -> {frames / total:.2f} frames/s, {sum(result.episodes.values()) / total:.3f} episodes/s"
     )
-    print("where the time goes (share of wall time, same process):")
+    print(
+        f"decoding (overlaps writing when in-process): read {t.read:.2f} s, parse + image decode "
+        f"{t.decode_busy:.2f} s"
+    )
+    print(
+        f"cpu {cpu:.2f} s (user + sys, all threads of this process; subprocesses not counted) -> "
+        f"{result.frames / cpu:.2f} frames per CPU-second"
+    )
+    print("where the writer's time goes (share of wall time):")
     for name, seconds in sorted(stages.items(), key=lambda kv: -kv[1]):
         print(f"  {name:<42s} {seconds:7.2f} s  {100 * seconds / total:5.1f} %")
+
+
+def run_sharded(options, args: argparse.Namespace, workdir: Path) -> None:
+    """Converts as `args.tasks` datatrove tasks plus the merge and reports the wall time."""
+    import json
+    import shutil
+
+    from lerobot_fuse.convert.sharded import plan_shards, run_local
+
+    work_dir = workdir / f"shards_{args.tasks}x{args.executor_workers}"
+    out = workdir / f"out_{args.tasks}x{args.executor_workers}"
+    for path in (work_dir, out):
+        shutil.rmtree(path, ignore_errors=True)
+    options.out = out
+    plan = plan_shards(options, args.tasks, work_dir)
+    begin = time.perf_counter()
+    state = run_local(plan, args.executor_workers)
+    total = time.perf_counter() - begin
+    frames = sum(e["frames"] for e in state["episodes"])
+    merge_state = json.loads((out / "meta/fuse_convert.json").read_text())
+    print(
+        f"sharded: {args.tasks} task(s), {args.executor_workers} at once, {len(merge_state['episodes'])} "
+        f"episodes, {frames} frames: wall {total:.2f} s (tasks + merge) -> {frames / total:.2f} frames/s"
+    )
 
 
 if __name__ == "__main__":

@@ -192,6 +192,24 @@ def _step_count(parsed: dict, specs: list[FeatureSpec]) -> int:
     return distinct.pop()
 
 
+def _decode_frames(values, spec: FeatureSpec) -> np.ndarray:
+    """The (T, H, W, C) frames of a per-step image feature.
+
+    A frame whose encoded bytes equal the previous frame's is not decoded again: TFDS stores the
+    tactile backgrounds once per step although they are constant within an episode, and decoding
+    them cost as much as the live tactile frames.
+    """
+    frames = np.empty((len(values), *spec.shape), np.uint8)
+    previous = None
+    for t, data in enumerate(values):
+        if previous is not None and data == previous:
+            frames[t] = frames[t - 1]
+        else:
+            frames[t] = decode_image(data, spec, t)
+        previous = data
+    return frames
+
+
 def decode_episode(payload: bytes, specs: list[FeatureSpec], wanted: set[str] | None = None) -> dict:
     """Decodes one serialized RLDS episode.
 
@@ -235,8 +253,7 @@ def decode_episode(payload: bytes, specs: list[FeatureSpec], wanted: set[str] | 
                     raise RecordError(f"'{spec.path}': expected 1 image, found {len(values)}")
                 episode[spec.path] = decode_image(values[0], spec)
             else:
-                frames = [decode_image(v, spec, t) for t, v in enumerate(values)]
-                episode[spec.path] = np.stack(frames) if frames else np.zeros((0, *spec.shape), np.uint8)
+                episode[spec.path] = _decode_frames(values, spec)
         else:
             episode[spec.path] = _tensor(kind, values, spec, n)
     return episode

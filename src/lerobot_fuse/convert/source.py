@@ -10,6 +10,8 @@ writes anything; the writer (`writer.py`) turns every error into a skip entry in
 from __future__ import annotations
 
 import multiprocessing
+import queue
+import threading
 import time
 from collections import deque
 from collections.abc import Iterable, Iterator
@@ -55,10 +57,16 @@ class SourceEpisode:
 
 @dataclass
 class StageSeconds:
-    """Wall seconds the converting process spends waiting on the source stages."""
+    """Wall seconds of the source stages.
+
+    `read` and `decode` are what the writer waits for (with a decoding thread or workers, decoding
+    overlaps writing and only the wait counts); `decode_busy` is the decoding itself, wherever it runs
+    (in-process decoding only).
+    """
 
     read: float = 0.0
     decode: float = 0.0
+    decode_busy: float = 0.0
 
 
 def selected_shards(build: TfdsBuild, splits: list[str], names: list[str] | None = None) -> list[Shard]:
@@ -148,28 +156,85 @@ def _check_decoded(decoded: dict, build: TfdsBuild, wanted: set[str]) -> str | N
 def decode_episodes(
     records: Iterable[SourceRecord], build: TfdsBuild, wanted: set[str], workers: int, seconds: StageSeconds
 ) -> Iterator[SourceEpisode]:
-    """Decodes `records` in order, in `workers` spawned processes (0: in this process).
+    """Decodes `records` in order: in a thread of this process (workers 0) or in `workers` processes.
 
-    With workers, at most two episodes per worker are in flight, so the shards are never read far
-    ahead of the writer; the time counted as decoding is then the time the writer waits for them.
+    In-process decoding runs one episode ahead of the writer in a background thread: the image
+    decoder (OpenCV) releases the GIL, so the next episode decodes while LeRobot's video encoders
+    work on the current one. With workers, at most two episodes per worker are in flight, so the
+    shards are never read far ahead of the writer.
     """
-
-    def finish(record: SourceRecord, decoded: dict | None, error: str | None) -> SourceEpisode:
-        if error is None and decoded is not None:
-            error = _check_decoded(decoded, build, wanted)
-        return SourceEpisode(record.ref, decoded if error is None else None, error)
-
     if workers <= 0:
-        _init_decoder(build.specs, wanted)
-        for record in records:
-            if record.payload is None:
-                yield SourceEpisode(record.ref, None, record.error)
-                continue
-            decoded, error, took = _decode(record.payload)
-            seconds.decode += took
-            yield finish(record, decoded, error)
+        yield from _prefetched(_decode_in_process(records, build, wanted, seconds), seconds)
         return
+    yield from _decode_in_workers(records, build, wanted, workers, seconds)
 
+
+def _finish(record: SourceRecord, decoded: dict | None, error: str | None, build, wanted) -> SourceEpisode:
+    if error is None and decoded is not None:
+        error = _check_decoded(decoded, build, wanted)
+    return SourceEpisode(record.ref, decoded if error is None else None, error)
+
+
+def _decode_in_process(
+    records: Iterable[SourceRecord], build: TfdsBuild, wanted: set[str], seconds: StageSeconds
+) -> Iterator[SourceEpisode]:
+    _init_decoder(build.specs, wanted)
+    for record in records:
+        if record.payload is None:
+            yield SourceEpisode(record.ref, None, record.error)
+            continue
+        decoded, error, took = _decode(record.payload)
+        seconds.decode_busy += took
+        yield _finish(record, decoded, error, build, wanted)
+
+
+_DONE = object()
+
+
+def _prefetched(episodes: Iterator[SourceEpisode], seconds: StageSeconds) -> Iterator[SourceEpisode]:
+    """`episodes`, produced one ahead in a daemon thread; its errors are raised here, in order."""
+    ready: queue.Queue = queue.Queue(maxsize=1)
+    stop = threading.Event()
+
+    def offer(item) -> bool:
+        """Puts `item` once there is room; False when the consumer has stopped."""
+        while not stop.is_set():
+            try:
+                ready.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            for episode in episodes:
+                if not offer(episode):
+                    return
+            offer(_DONE)
+        except BaseException as err:  # handed to the consumer, which re-raises it
+            offer(err)
+
+    thread = threading.Thread(target=produce, name="fuse-decode", daemon=True)
+    thread.start()
+    try:
+        while True:
+            begin = time.perf_counter()
+            item = ready.get()
+            seconds.decode += time.perf_counter() - begin
+            if item is _DONE:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        thread.join()
+
+
+def _decode_in_workers(
+    records: Iterable[SourceRecord], build: TfdsBuild, wanted: set[str], workers: int, seconds: StageSeconds
+) -> Iterator[SourceEpisode]:
     context = multiprocessing.get_context("spawn")
     with context.Pool(workers, initializer=_init_decoder, initargs=(build.specs, wanted)) as pool:
         inflight: deque = deque()
@@ -181,7 +246,7 @@ def decode_episodes(
             begin = time.perf_counter()
             decoded, error, _ = pending.get()
             seconds.decode += time.perf_counter() - begin
-            return finish(record, decoded, error)
+            return _finish(record, decoded, error, build, wanted)
 
         for record in records:
             pending = pool.apply_async(_decode, (record.payload,)) if record.payload is not None else None

@@ -62,8 +62,9 @@ class ConvertOptions:
 class Timings:
     """Seconds spent per stage, measured in the converting process."""
 
-    read: float = 0.0
-    decode: float = 0.0  # parse + image decode (wall time the main process waits for it with workers)
+    read: float = 0.0  # file I/O + CRC (in the decoding thread: overlaps writing)
+    decode: float = 0.0  # the writer waiting for the next decoded episode
+    decode_busy: float = 0.0  # parse + image decode itself (in-process decoding; overlaps writing)
     frames: float = 0.0  # building frames + add_frame (feeding the video encoders)
     save: float = 0.0  # save_episode (parquet, waiting for the encoders, stats) + sensor files
     commit: float = 0.0
@@ -241,7 +242,14 @@ def _result(
         plan=plan,
         language_counts=writer.language.counts(),
         seconds=seconds,
-        timings=Timings(source.read, source.decode, spent.frames, spent.save, spent.commit),
+        timings=Timings(
+            read=source.read,
+            decode=source.decode,
+            decode_busy=source.decode_busy,
+            frames=spent.frames,
+            save=spent.save,
+            commit=spent.commit,
+        ),
         resumed_from=resumed_from,
     )
 
