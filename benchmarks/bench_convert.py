@@ -207,7 +207,7 @@ def run_sharded(options, args: argparse.Namespace, workdir: Path) -> None:
     import json
     import shutil
 
-    from lerobot_fuse.convert.sharded import plan_shards, run_local
+    from lerobot_fuse.convert.sharded import local_executor, merge_partials, plan_shards
 
     work_dir = workdir / f"shards_{args.tasks}x{args.executor_workers}"
     out = workdir / f"out_{args.tasks}x{args.executor_workers}"
@@ -216,13 +216,17 @@ def run_sharded(options, args: argparse.Namespace, workdir: Path) -> None:
     options.out = out
     plan = plan_shards(options, args.tasks, work_dir)
     begin = time.perf_counter()
-    state = run_local(plan, args.executor_workers)
+    local_executor(plan, args.executor_workers).run()
+    tasks_done = time.perf_counter()
+    merge_partials(plan)
     total = time.perf_counter() - begin
-    frames = sum(e["frames"] for e in state["episodes"])
-    merge_state = json.loads((out / "meta/fuse_convert.json").read_text())
+    merged = json.loads((out / "meta/fuse_convert.json").read_text())
+    frames = sum(e["frames"] for e in merged["episodes"])
     print(
-        f"sharded: {args.tasks} task(s), {args.executor_workers} at once, {len(merge_state['episodes'])} "
-        f"episodes, {frames} frames: wall {total:.2f} s (tasks + merge) -> {frames / total:.2f} frames/s"
+        f"sharded: {args.tasks} task(s), {args.executor_workers} at once, {len(merged['episodes'])} episodes, "
+        f"{frames} frames: wall {total:.2f} s = tasks {tasks_done - begin:.2f} s (process start included) + "
+        f"merge {total - (tasks_done - begin):.2f} s -> {frames / total:.2f} frames/s "
+        f"({frames / (tasks_done - begin):.2f} without the merge)"
     )
 
 
