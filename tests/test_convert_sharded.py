@@ -251,5 +251,7 @@ def test_sharding_flags_are_checked(standard, tmp_path, capsys):
     assert "--tasks and --workers need --executor" in capsys.readouterr().err
     assert cli_main([*base, "--executor", "local", "--tasks", "5"]) == 2
     assert "--tasks 5: expected between 1 and the number of shard files" in capsys.readouterr().err
+    assert cli_main([*base, "--executor", "local", "--tasks", "2", "--overwrite"]) == 2
+    assert "--overwrite cannot be combined with --executor" in capsys.readouterr().err
     assert cli_main([*base, "--executor", "slurm", "--tasks", "2"]) == 2
     assert "--executor slurm needs --partition and --time" in capsys.readouterr().err

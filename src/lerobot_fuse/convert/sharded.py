@@ -113,6 +113,11 @@ def plan_shards(options: ConvertOptions, tasks: int, work_dir: Path | None = Non
     """
     if options.max_episodes is not None:
         raise ShardingError("--max-episodes cannot be combined with --executor (tasks convert whole shards)")
+    if options.overwrite:
+        raise ShardingError(
+            "--overwrite cannot be combined with --executor: delete --out, the work dir and the logs dir "
+            "(datatrove's completion markers) yourself to start again"
+        )
     if options.shards is not None:
         raise ShardingError("a sharded conversion chooses the shards of each task itself; pass no shard list")
     build = TfdsBuild(options.src)
@@ -209,8 +214,9 @@ def merge_partials(plan: ShardPlan) -> Path:
         state = state_mod.read_state(root) if root.is_dir() else None
         if state is None or not state.get("complete"):
             raise ShardingError(
-                f"{root}: partial data set of task {rank} is {'unfinished' if state else 'missing'}; "
-                "rerun the sharded conversion to finish it"
+                f"{root}: partial data set of task {rank} is {'unfinished' if state else 'missing'}; rerun "
+                f"the sharded conversion to finish it (if datatrove marked the task complete, delete its "
+                f"marker completions/{rank:05d} in the logs dir first)"
             )
         states.append(state)
     merged = _merged_state(plan, states)
