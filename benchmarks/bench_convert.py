@@ -142,7 +142,8 @@ def main() -> None:
         return
 
     timer = Timer()
-    timer.wrap(dataset_writer, "_encode_video_worker", "video encode (episode end)")
+    # With --no-streaming LeRobot encodes the cameras at episode end in a process pool (one per camera):
+    # that time is in "other save_episode" (a wrapper could not be pickled to those processes).
     timer.wrap(dataset_writer, "concatenate_video_files", "video concat")
     timer.wrap(dataset_writer, "write_image", "png staging (add_frame)")
     timer.wrap(dataset_writer, "compute_episode_stats", "stats")
@@ -170,7 +171,6 @@ def main() -> None:
         0.0, t.frames - sum(timer.seconds.get(k, 0.0) for k in in_frames)
     )
     in_save = (
-        "video encode (episode end)",
         "video concat",
         "stats",
         "parquet write",
