@@ -54,7 +54,13 @@ def test_grounding_pretraining_changes_the_vlm_and_smolvla_loads_it(cpu_backbone
     before = load_file(directory / VLM_SUBDIR / "model.safetensors")
     result = pretrain_grounding(directory, steps=3, batch_size=4, eval_examples=8, progress=False)
     after = load_file(directory / VLM_SUBDIR / "model.safetensors")
-    assert set(result) == {"accuracy_before", "accuracy_after", "seconds"}
+    assert set(result) == {
+        "accuracy_before",
+        "accuracy_after",
+        "pixel_error_before",
+        "pixel_error_after",
+        "seconds",
+    }
     assert 0.0 <= result["accuracy_after"] <= 1.0
     changed = [k for k in before if not torch.equal(before[k], after[k])]
     assert changed, "grounding pretraining did not change the VLM"
@@ -71,16 +77,60 @@ def test_grounding_pretraining_changes_the_vlm_and_smolvla_loads_it(cpu_backbone
     assert set(policy.config.image_features) == {"observation.images.primary"}
 
 
-def test_grounding_reads_the_input_of_the_last_vlm_layer_and_restores_it(cpu_backbone):
-    from lerobot_fuse.vlm_grounding import _without_last_vlm_layer
+def test_grounding_reads_the_keys_and_values_the_expert_reads_in_its_last_layer(cpu_backbone):
+    """The head must see what SmolVLA's last cross-attention layer hands the expert, not a lookalike."""
+    from lerobot_fuse.vlm_grounding import _last_layer_keys_values
 
-    policy = _load(cpu_backbone)
-    layers = policy.model.vlm_with_expert.get_vlm_model().text_model.layers
-    with _without_last_vlm_layer(policy):
-        inner = policy.model.vlm_with_expert
-        assert len(inner.get_vlm_model().text_model.layers) == len(layers) - 1 == inner.num_vlm_layers
-    assert policy.model.vlm_with_expert.get_vlm_model().text_model.layers is layers
-    assert policy.model.vlm_with_expert.num_vlm_layers == len(layers)
+    policy = _load(cpu_backbone).eval()
+    inner = policy.model.vlm_with_expert
+    last = inner.num_vlm_layers - 1
+    assert "cross" in inner.attention_mode and last % inner.self_attn_every_n_layers != 0
+    torch.manual_seed(0)
+    batch = {
+        "observation.images.primary": torch.rand(2, 3, 64, 64),
+        "observation.state": torch.rand(2, policy.config.max_state_dim),
+        "tokens": torch.randint(3, 100, (2, 6)),
+        "token_mask": torch.ones(2, 6, dtype=torch.bool),
+        "action": torch.rand(2, policy.config.chunk_size, policy.config.max_action_dim),
+    }
+    seen = {}
+    expert_attention = inner.lm_expert.layers[last].self_attn
+    hooks = [
+        getattr(expert_attention, name).register_forward_hook(
+            lambda _, inputs, __, name=name: seen.setdefault(name, inputs[0])
+        )
+        for name in ("k_proj", "v_proj")
+    ]
+    try:
+        with torch.no_grad():
+            # SmolVLA's own training forward (no cache: its cross-attention recomputes the prefix K/V).
+            images, image_masks = policy.prepare_images(batch)
+            state = policy.prepare_state(batch)
+            policy.model.forward(
+                images, image_masks, batch["tokens"], batch["token_mask"], state, batch["action"]
+            )
+            keys, values = _last_layer_keys_values(policy, batch)
+    finally:
+        for hook in hooks:
+            hook.remove()
+    heads, tokens, head_dim = keys.shape[1:]
+    expert_keys = seen["k_proj"][:, :tokens].reshape(2, tokens, heads, head_dim).transpose(1, 2)
+    expert_values = seen["v_proj"][:, :tokens].reshape(2, tokens, heads, head_dim).transpose(1, 2)
+    assert torch.allclose(keys, expert_keys, atol=1e-5)
+    assert torch.allclose(values, expert_values, atol=1e-5)
+
+
+def test_expert_read_head_position_loss_never_moves_where_it_looks():
+    from lerobot_fuse.vlm_grounding import ExpertReadHead
+
+    head = ExpertReadHead(num_heads=2, head_dim=8)
+    keys = torch.randn(3, 2, 16, 8, requires_grad=True)
+    values = torch.randn(3, 2, 16, 8, requires_grad=True)
+    scores, position = head(keys, values)
+    assert scores.shape == (3, 2, 16) and position.shape == (3, 2)
+    position.square().sum().backward()
+    assert head.query.grad is None and keys.grad is None
+    assert values.grad.abs().sum() > 0 and head.position.weight.grad.abs().sum() > 0
 
 
 @pytest.mark.parametrize("backbone_type", ["pi0", "pi05"])

@@ -24,9 +24,8 @@ checkpoint at the backbone's top level is rewritten with them.
 from __future__ import annotations
 
 import logging
+import math
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +34,7 @@ from torch import Tensor, nn
 
 logger = logging.getLogger(__name__)
 
+POSITION_WEIGHT = 1.0
 TABLE_HALF = 0.25  # metres: target x, y are regressed in units of the table's half-width
 GROUNDING_TASKS = ("tabletop", "buttons")
 CAMERAS = ("primary", "wrist")
@@ -89,50 +89,59 @@ def grounding_examples(rng: np.random.Generator, count: int, camera_size: int = 
     return batch
 
 
-class PointingHead(nn.Module):
-    """A score per image token from that token's own state (one linear readout, no query).
+class ExpertReadHead(nn.Module):
+    """Finds the target the way SmolVLA's action expert reads the VLM: one fixed query per key/value head.
 
-    The VLM must therefore mark the target *on the image token itself*, attending to the command inside
-    its bidirectional prefix; the action expert then finds the mark with one fixed query. A head that
-    matched a pooled-command query against the image tokens was tried first: it pointed as well (87%),
-    but left the matching to the head, and the expert, which would have to redo it, did not (loss gap
-    0.006 when instructions were swapped, 4% success, after 1000 steps).
+    The expert's cross-attention layers read each VLM layer's keys and values (after RoPE, as the
+    prefix cache stores them) through its own projections. This head reads the last VLM layer's keys
+    and values of the third-person camera tokens in the same way: a learned query per key/value head
+    scores every image token (pointing: a cross-entropy asks for the target's token), and the values
+    pooled by those scores must give the target's pixel position (regression). The VLM therefore
+    learns to make the target findable by a fixed query *and* its position readable from what the
+    attention returns, the two things the expert needs.
+
+    Two heads tried before it pointed as well (84-89%) but left the expert at 4-16% success: a query
+    built from the pooled command (it left the matching to the head) and a per-token linear score on
+    the last layer's input (the target was marked, but nothing asked that its position be readable).
     """
 
-    def __init__(self, width: int) -> None:
+    def __init__(self, num_heads: int, head_dim: int) -> None:
         super().__init__()
-        self.score = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, 1))
+        self.query = nn.Parameter(torch.randn(num_heads, head_dim))
+        # Cosine scores times a learned sharpness: raw dot products of a fresh query start so small
+        # that the softmax over 64 tokens stays flat for hundreds of steps (measured: the cross-entropy
+        # stayed near log 64 while the argmax already pointed right).
+        self.log_sharpness = nn.Parameter(torch.tensor(math.log(10.0)))
+        self.position = nn.Linear(num_heads * head_dim, 2)
+        self.token_position = nn.Linear(num_heads * head_dim, 2)
 
-    def forward(self, image_outputs: Tensor) -> Tensor:
-        return self.score(image_outputs).squeeze(-1)
+    def token_positions(self, values: Tensor) -> Tensor:
+        """Each image token's own position (B, tokens, 2), read from its value alone."""
+        return self.token_position(values.transpose(1, 2).flatten(2))
+
+    def forward(self, keys: Tensor, values: Tensor) -> tuple[Tensor, Tensor]:
+        """Scores (B, heads, tokens) and the pooled position (B, 2) in [-1, 1] image coordinates.
+
+        Args:
+            keys: (B, heads, tokens, head_dim) post-RoPE keys of the image tokens.
+            values: (B, heads, tokens, head_dim).
+        """
+        cosine = torch.einsum(
+            "bhtd,hd->bht", nn.functional.normalize(keys, dim=-1), nn.functional.normalize(self.query, dim=-1)
+        )
+        scores = self.log_sharpness.exp() * cosine
+        # Detached: the position loss shapes what the values say, never where the query looks (early
+        # on, with the attention still spread, its gradient would only blur the pointing).
+        pooled = torch.einsum("bht,bhtd->bhd", scores.detach().softmax(-1), values)
+        return scores, self.position(pooled.flatten(1))
 
 
-@contextmanager
-def _without_last_vlm_layer(policy) -> Iterator[None]:
-    """Runs the VLM without its last layer: the grounding must be readable where the expert reads.
-
-    SmolVLA's action expert attends to the keys and values of every VLM layer, computed from each
-    layer's *input*; the last layer's output reaches nobody. A head on the full VLM's outputs was
-    measured to leave the expert blind to the instruction (loss gap 0.001 when instructions were
-    swapped, after 1000 steps), so the head reads the input of the last layer instead.
-    """
-    with_expert = policy.model.vlm_with_expert
-    text_model = with_expert.get_vlm_model().text_model
-    layers = text_model.layers
-    text_model.layers = layers[:-1]
-    with_expert.num_vlm_layers = len(layers) - 1
-    try:
-        yield
-    finally:
-        text_model.layers = layers
-        with_expert.num_vlm_layers = len(layers)
-
-
-def _image_outputs(policy, batch: dict) -> Tensor:
-    """SmolVLA's prefix (cameras, command, zero state) through its VLM, up to the last layer's input.
+def _last_layer_keys_values(policy, batch: dict) -> tuple[Tensor, Tensor]:
+    """SmolVLA's prefix (cameras, command, zero state) through its VLM, as the inference prefill runs it.
 
     Returns:
-        The outputs at the first (third-person) camera's tokens.
+        The last layer's cached keys and values (B, heads, tokens, head_dim) at the first
+        (third-person) camera's tokens: exactly what the expert's last cross-attention layer reads.
     """
     from lerobot.policies.smolvla.modeling_smolvla import make_att_2d_masks
 
@@ -141,18 +150,18 @@ def _image_outputs(policy, batch: dict) -> Tensor:
     state = policy.prepare_state(batch)
     tokens, token_mask = batch["tokens"], batch["token_mask"]
     prefix, pad_masks, att_masks = model.embed_prefix(images, img_masks, tokens, token_mask, state=state)
-    with _without_last_vlm_layer(policy):
-        outputs, _ = model.vlm_with_expert.forward(
-            attention_mask=make_att_2d_masks(pad_masks, att_masks),
-            position_ids=torch.cumsum(pad_masks, dim=1) - 1,
-            past_key_values=None,
-            inputs_embeds=[prefix, None],
-            use_cache=True,  # a prefix-only pass, as SmolVLA's inference prefill (every layer self-attends)
-        )
+    _, cache = model.vlm_with_expert.forward(
+        attention_mask=make_att_2d_masks(pad_masks, att_masks),
+        position_ids=torch.cumsum(pad_masks, dim=1) - 1,
+        past_key_values=None,
+        inputs_embeds=[prefix, None],
+        use_cache=True,
+    )
     # The prefix is [camera 1 tokens, camera 2 tokens, command tokens, state] (SmolVLA's `embed_prefix`
     # without image special tokens, its default).
     per_camera = model.vlm_with_expert.embed_image(images[0][:1]).shape[1]
-    return outputs[0][:, :per_camera]
+    last = cache.layers[len(cache.layers) - 1]
+    return last.keys[:, :, :per_camera], last.values[:, :, :per_camera]
 
 
 def _to_policy_batch(examples: dict, tokenizer, state_dim: int, max_length: int) -> dict:
@@ -175,6 +184,13 @@ def _to_policy_batch(examples: dict, tokenizer, state_dim: int, max_length: int)
     batch["token_mask"] = encoded["attention_mask"].bool()
     batch["target_pixel"] = torch.from_numpy(examples["target_pixel"])
     return batch
+
+
+def _cell_centres(grid: int) -> Tensor:
+    """(1, grid * grid, 2) column, row centres of the image token cells in [-1, 1], row-major."""
+    centres = (torch.arange(grid) + 0.5) / grid * 2 - 1
+    rows, columns = torch.meshgrid(centres, centres, indexing="ij")
+    return torch.stack([columns.flatten(), rows.flatten()], dim=-1)[None]
 
 
 def target_token(target_pixel: Tensor, image_size: int, grid: int) -> Tensor:
@@ -231,7 +247,8 @@ def pretrain_grounding(
     policy = SmolVLAPolicy.from_pretrained(backbone_dir, config=config)
     tokenizer = AutoTokenizer.from_pretrained(vlm_dir)
     vlm = policy.model.vlm_with_expert.vlm
-    head = PointingHead(vlm.config.text_config.hidden_size)
+    text_config = vlm.config.text_config
+    head = ExpertReadHead(text_config.num_key_value_heads, text_config.head_dim)
     if config.add_image_special_tokens:
         raise ValueError("pretrain_grounding: expected SmolVLA's default add_image_special_tokens=False")
     trained = list(vlm.parameters()) + list(head.parameters())
@@ -249,20 +266,27 @@ def pretrain_grounding(
         config.tokenizer_max_length,
     )
 
-    def scores_and_labels(batch: dict) -> tuple[Tensor, Tensor]:
-        image_outputs = _image_outputs(policy, batch)
-        grid = round(image_outputs.shape[1] ** 0.5)
+    def read(batch: dict) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        keys, values = _last_layer_keys_values(policy, batch)
+        grid = round(keys.shape[2] ** 0.5)
         labels = target_token(batch["target_pixel"], camera_size, grid)
-        return head(image_outputs), labels
+        scores, position = head(keys, values)
+        # Dense supervision that values carry where their token is: the centre of every token's cell.
+        own_error = nn.functional.mse_loss(
+            head.token_positions(values), _cell_centres(grid).expand(len(keys), -1, -1)
+        )
+        return scores, labels, position, batch["target_pixel"] / camera_size * 2 - 1, own_error
 
-    def evaluate() -> float:
+    def evaluate() -> tuple[float, float]:
         policy.eval()
         with torch.no_grad():
-            scores, labels = scores_and_labels(eval_batch)
+            scores, labels, position, target, _ = read(eval_batch)
         policy.train()
-        return float((scores.argmax(1) == labels).float().mean())
+        accuracy = float((scores.mean(1).argmax(1) == labels).float().mean())
+        pixel_error = float(((position - target) * camera_size / 2).norm(dim=1).mean())
+        return accuracy, pixel_error
 
-    before = evaluate()
+    before, error_before = evaluate()
     policy.train()
     bar = tqdm(range(steps), desc="grounding pretraining", disable=not progress)
     for _ in bar:
@@ -272,15 +296,18 @@ def pretrain_grounding(
             config.max_state_dim,
             config.tokenizer_max_length,
         )
-        scores, labels = scores_and_labels(batch)
-        loss = nn.functional.cross_entropy(scores, labels)
+        scores, labels, position, target, own_error = read(batch)
+        pointing = nn.functional.cross_entropy(
+            scores.flatten(0, 1), labels.repeat_interleave(scores.shape[1])
+        )
+        loss = pointing + POSITION_WEIGHT * (nn.functional.mse_loss(position, target) + own_error)
         optimizer.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(trained, 1.0)
         optimizer.step()
         scheduler.step()
-        bar.set_postfix(loss=f"{loss.item():.4f}")
-    after = evaluate()
+        bar.set_postfix(pointing=f"{pointing.item():.3f}", loss=f"{loss.item():.3f}")
+    after, error_after = evaluate()
     vlm.save_pretrained(vlm_dir)
     config.input_features = declared
     # Written as `make_tiny_backbone` writes it (relative VLM folder, SmolVLA's default freezing).
@@ -288,7 +315,13 @@ def pretrain_grounding(
     config.freeze_vision_encoder = True
     config.train_expert_only = True
     policy.save_pretrained(backbone_dir)
-    result = {"accuracy_before": before, "accuracy_after": after, "seconds": time.perf_counter() - start}
+    result = {
+        "accuracy_before": before,
+        "accuracy_after": after,
+        "pixel_error_before": error_before,
+        "pixel_error_after": error_after,
+        "seconds": time.perf_counter() - start,
+    }
     logger.info(
         "Grounding pretraining of %s: the target's image token found in %.0f%% -> %.0f%% of new scenes (%.0f s)",
         backbone_dir,
