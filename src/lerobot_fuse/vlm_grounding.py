@@ -11,14 +11,22 @@ part was missing, not the action part.
 This module supplies that part the way VLMs get it: supervised pretraining on image-text pairs, here
 rendered by `fuse_sim` (tabletop and button scenes of every object split: the VLM stands in for a
 model that has seen the whole world, the robot data does not). For a scene's camera images and a
-command that picks out one object or button by name or colour, the VLM must point at the target: a
-linear head scores every token of the third-person camera from its own state, and a cross-entropy
-asks for the token whose patch holds the target (a dense, easy signal; regressing x, y from the
-command's tokens was tried first and stayed at chance after 400 steps). It runs
-through SmolVLA's own prefix embedding and VLM forward, so what it learns is what the action expert
-reads; afterwards the head is dropped and the VLM's weights are saved with `save_pretrained` into the
-backbone's `vlm/` folder, from where SmolVLA loads them (`load_vlm_weights=true`), and the SmolVLA
-checkpoint at the backbone's top level is rewritten with them.
+command that picks out one object or button by name or colour, the VLM must make the target findable
+and its position readable *where the action expert reads*: SmolVLA's expert cross-attends to each VLM
+layer's keys and values, so `ExpertReadHead` reads the last layer's cached keys and values of the
+third-person camera with one fixed query per key/value head. A cross-entropy asks that the query
+point at the target's token, a regression that the values it pools give the target's pixel position,
+and a dense regression that every token's value give its own cell's position. It runs through
+SmolVLA's own prefix embedding and VLM forward; afterwards the head is dropped and the VLM's weights
+are saved with `save_pretrained` into the backbone's `vlm/` folder, from where SmolVLA loads them
+(`load_vlm_weights=true`), and the SmolVLA checkpoint at the backbone's top level is rewritten with
+them (float32: `--policy.path` then finetunes from it without LeRobot's bfloat16 VLM load).
+
+Measured (docs/reproduce.md, "Learnability"): heads that only asked the VLM to mark the target (a
+per-token score on the last layer's input, 84% pointing) left a frozen-VLM SmolVLA at 16% success on
+new tabletop scenes after 2000 steps; a probe on that VLM showed why: a fixed query over the last
+layer's keys found the target (83%), but the position read from the pooled values was off by 13.6
+pixels of 64, no better than a guess. With the position losses, 40% at the same budget.
 """
 
 from __future__ import annotations
@@ -220,8 +228,10 @@ def pretrain_grounding(
         progress: Show a tqdm progress bar.
 
     Returns:
-        {"accuracy_before", "accuracy_after", "seconds"}: the share of held-out scenes in which the
-        highest-scoring image token is the target's, before and after.
+        {"accuracy_before", "accuracy_after", "pixel_error_before", "pixel_error_after", "seconds"}:
+        on held-out scenes, the share in which the head's query scores the target's image token
+        highest, and the mean distance in pixels between the pooled position and the target, before and
+        after.
     """
     from lerobot.configs import FeatureType, PolicyFeature, PreTrainedConfig
     from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
@@ -323,10 +333,13 @@ def pretrain_grounding(
         "seconds": time.perf_counter() - start,
     }
     logger.info(
-        "Grounding pretraining of %s: the target's image token found in %.0f%% -> %.0f%% of new scenes (%.0f s)",
+        "Grounding pretraining of %s: target token found in %.0f%% -> %.0f%% of new scenes, position "
+        "error %.1f -> %.1f pixels (%.0f s)",
         backbone_dir,
         100 * before,
         100 * after,
+        error_before,
+        error_after,
         result["seconds"],
     )
     return result

@@ -182,7 +182,7 @@ def _make_backbone(run: Run) -> None:
     if run.scale.grounding_steps:
         from lerobot_fuse.vlm_grounding import pretrain_grounding
 
-        result = pretrain_grounding(run.backbone, steps=run.scale.grounding_steps, progress=False)
+        result = pretrain_grounding(run.backbone, steps=run.scale.grounding_steps)
         (run.backbone / "grounding.json").write_text(json.dumps(result, indent=2))
     marker.write_text("")
 

@@ -75,8 +75,9 @@ SCALES: dict[str, Scale] = {
     ),
     # The CPU reproduction. The 2026-12-12 run (tiny random backbone, 40 vision demonstrations, 600
     # pretraining steps) took 84 min and left every policy below 15%; the backbone is now `cpu` with a
-    # grounded VLM and more demonstrations (see docs/reproduce.md, "Learnability"). Not yet rerun or
-    # resized to the 2-hour budget with these settings.
+    # VLM grounded where the expert reads it, and more demonstrations (docs/reproduce.md,
+    # "Learnability": 40% of new tabletop scenes after these 1500 grounding and 2000 pretraining
+    # steps). Not yet rerun or resized to the 2-hour budget with these settings.
     "small": Scale(
         name="small",
         vision_episodes=400,
@@ -89,7 +90,7 @@ SCALES: dict[str, Scale] = {
         eval_batch_size=25,
         two_stage_episodes=50,
         backbone="cpu",
-        grounding_steps=1200,
+        grounding_steps=1500,
         warmup_steps=100,
         lr=1e-3,
         videos=1,
