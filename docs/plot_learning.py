@@ -1,0 +1,36 @@
+"""Draws docs/learning_tabletop.png from docs/learning_tabletop.json (the "Learnability" runs).
+
+Usage: python docs/plot_learning.py docs/learning_tabletop.json docs/learning_tabletop.png
+"""
+
+import json
+import sys
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+
+def main(source: str, target: str) -> None:
+    data = json.loads(open(source).read())
+    figure, (success_axis, gap_axis) = plt.subplots(1, 2, figsize=(11, 5.6))
+    for run in data["runs"]:
+        steps = [int(s) for s in run["success"]]
+        success_axis.plot(steps, list(run["success"].values()), marker="o", label=run["label"])
+        if run.get("task_gap"):
+            gap_steps = [int(s) for s in run["task_gap"]]
+            gap_axis.plot(gap_steps, list(run["task_gap"].values()), marker="o", label=run["label"])
+    success_axis.axhline(80, color="gray", ls="--", lw=0.8)
+    success_axis.set(xlabel="training steps (batch 16)", ylabel="success, % of 50 new scenes", ylim=(0, 100))
+    success_axis.set_title("fuse_sim tabletop, new scenes, lerobot-eval", fontsize=10)
+    gap_axis.set(xlabel="training steps", ylabel="loss(other frames' instructions) - loss")
+    gap_axis.set_title("grounding: loss gap, instructions swapped", fontsize=10)
+    handles, labels = success_axis.get_legend_handles_labels()
+    figure.legend(handles, labels, loc="lower center", ncol=2, fontsize=7.5)
+    figure.tight_layout(rect=(0, 0.22, 1, 1))
+    figure.savefig(target, dpi=110)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], sys.argv[2])
