@@ -93,8 +93,6 @@ def test_resume_continues_the_run(trained_run):
 def test_finetune_from_a_fuse_checkpoint(trained_run, dataset_root, tmp_path):
     from safetensors.torch import load_file
 
-    if not trained_run.name.endswith("smolvla"):
-        pytest.skip("finetuning from a FuSe checkpoint is backbone-neutral; checked on SmolVLA only")
     checkpoint = trained_run / "checkpoints" / "000002" / "pretrained_model"
     out = tmp_path / "finetune"
     run_train(
