@@ -15,12 +15,15 @@ import matplotlib.pyplot as plt  # noqa: E402
 def main(source: str, target: str) -> None:
     data = json.loads(open(source).read())
     figure, (success_axis, gap_axis) = plt.subplots(1, 2, figsize=(11, 5.6))
-    for run in data["runs"]:
+    colours = plt.get_cmap("tab20").colors
+    for index, run in enumerate(data["runs"]):
+        # One colour per run in both panels (runs without a probed gap would shift a shared cycle).
+        style = {"marker": "o", "color": colours[(2 * index) % 20 + (2 * index) // 20], "label": run["label"]}
         steps = [int(s) for s in run["success"]]
-        success_axis.plot(steps, list(run["success"].values()), marker="o", label=run["label"])
+        success_axis.plot(steps, list(run["success"].values()), **style)
         if run.get("task_gap"):
             gap_steps = [int(s) for s in run["task_gap"]]
-            gap_axis.plot(gap_steps, list(run["task_gap"].values()), marker="o", label=run["label"])
+            gap_axis.plot(gap_steps, list(run["task_gap"].values()), **style)
     success_axis.axhline(80, color="gray", ls="--", lw=0.8)
     success_axis.set(xlabel="training steps (batch 16)", ylabel="success, % of 50 new scenes", ylim=(0, 100))
     success_axis.set_title("fuse_sim tabletop, new scenes, lerobot-eval", fontsize=10)
