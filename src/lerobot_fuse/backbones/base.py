@@ -179,3 +179,22 @@ class Backbone(nn.Module, ABC):
             "unexpected": list(result.unexpected_keys),
             "mismatched": mismatched,
         }
+
+
+def flow_matching_inputs(
+    core, actions: Tensor, noise: Tensor | None, time: Tensor | None, pad
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Padded actions and noise, time, and the noisy actions `t * noise + (1 - t) * actions` of a step.
+
+    Args:
+        core: The LeRobot flow-matching module whose `sample_noise` / `sample_time` draw what is not given.
+        actions: (B, chunk, action_dim) normalised actions.
+        noise: None, or (B, chunk, action_dim) or already padded noise.
+        time: None, or (B,) flow times.
+        pad: The backbone's padding of actions to its action width.
+    """
+    actions = pad(actions)
+    noise = core.sample_noise(actions.shape, actions.device) if noise is None else pad(noise)
+    time = core.sample_time(actions.shape[0], actions.device) if time is None else time
+    t = time[:, None, None]
+    return actions, noise, time, t * noise + (1 - t) * actions

@@ -43,7 +43,7 @@ from lerobot_fuse.attention import (
     prefix_attention,
     with_action_suffix,
 )
-from lerobot_fuse.backbones.base import Backbone, Observation, resolve_checkpoint_dir
+from lerobot_fuse.backbones.base import Backbone, Observation, flow_matching_inputs, resolve_checkpoint_dir
 
 SIZES_FILE = "fuse_paligemma_sizes.json"
 TOKENIZER_SUBDIR = "tokenizer"
@@ -377,15 +377,7 @@ class PaliGemmaBackbone(Backbone):
         time: Tensor | None = None,
     ) -> Tensor:
         action_dim = actions.shape[-1]
-        actions = self.pad_actions(actions)
-        noise = (
-            self.core.sample_noise(actions.shape, actions.device)
-            if noise is None
-            else self.pad_actions(noise)
-        )
-        time = self.core.sample_time(actions.shape[0], actions.device) if time is None else time
-        t = time[:, None, None]
-        noisy = t * noise + (1 - t) * actions
+        actions, noise, time, noisy = flow_matching_inputs(self.core, actions, noise, time, self.pad_actions)
         embeddings, visible, roles = concat_groups(prefix)
         suffix, suffix_visible, block_starts, adarms_cond = self.embed_suffix(observation, noisy, time)
         attention = with_action_suffix(

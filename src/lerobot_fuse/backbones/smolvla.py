@@ -31,7 +31,7 @@ from lerobot_fuse.attention import (
     prefix_attention,
     with_action_suffix,
 )
-from lerobot_fuse.backbones.base import Backbone, Observation, resolve_checkpoint_dir
+from lerobot_fuse.backbones.base import Backbone, Observation, flow_matching_inputs, resolve_checkpoint_dir
 
 
 def load_smolvla_config(backbone_path: str, fuse_config) -> tuple[SmolVLAConfig, Path]:
@@ -195,15 +195,7 @@ class SmolVLABackbone(Backbone):
         time: Tensor | None = None,
     ) -> Tensor:
         action_dim = actions.shape[-1]
-        actions = self.pad_actions(actions)
-        noise = (
-            self.flow.sample_noise(actions.shape, actions.device)
-            if noise is None
-            else self.pad_actions(noise)
-        )
-        time = self.flow.sample_time(actions.shape[0], actions.device) if time is None else time
-        t = time[:, None, None]
-        noisy = t * noise + (1 - t) * actions
+        actions, noise, time, noisy = flow_matching_inputs(self.flow, actions, noise, time, self.pad_actions)
         embeddings, visible, roles = concat_groups(prefix)
         suffix, suffix_visible, _ = self.flow.embed_suffix(noisy, time)
         attention = with_action_suffix(
