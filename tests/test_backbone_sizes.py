@@ -46,6 +46,26 @@ def test_grounding_examples_name_a_visible_target_and_its_position():
     assert TABLE_HALF == 0.25
 
 
+def test_grounding_examples_show_the_target_up_close_to_the_wrist_camera():
+    from lerobot_fuse.sim.rendering import TABLE_RGB, TRAY_RGB
+
+    examples = grounding_examples(np.random.default_rng(1), 40)
+    visible = examples["wrist_target_visible"]
+    pixels = examples["wrist_target_pixel"]
+    assert visible.dtype == bool and np.array_equal(visible, np.all((pixels >= 0) & (pixels < 64), axis=1))
+    # About half the examples approach the target (APPROACH_SHARE); from home it is mostly out of view.
+    assert 0.3 * 40 <= visible.sum() <= 0.9 * 40
+    # Where the target is said to be in view, the wrist image shows an object there, not bare table or
+    # tray (the colour match itself is tested on the renderer, test_sim.py).
+    background = np.array([TABLE_RGB, TRAY_RGB])
+    hits = [
+        np.abs(examples["observation.images.wrist"][i, int(r), int(c)].astype(int) - background).sum(1).min() > 40
+        for i, (c, r) in enumerate(pixels)
+        if visible[i]
+    ]
+    assert np.mean(hits) >= 0.7
+
+
 def test_grounding_pretraining_changes_the_vlm_and_smolvla_loads_it(cpu_backbone, tmp_path):
     import shutil
 
@@ -54,14 +74,9 @@ def test_grounding_pretraining_changes_the_vlm_and_smolvla_loads_it(cpu_backbone
     before = load_file(directory / VLM_SUBDIR / "model.safetensors")
     result = pretrain_grounding(directory, steps=3, batch_size=4, eval_examples=8, progress=False)
     after = load_file(directory / VLM_SUBDIR / "model.safetensors")
-    assert set(result) == {
-        "accuracy_before",
-        "accuracy_after",
-        "pixel_error_before",
-        "pixel_error_after",
-        "seconds",
-    }
-    assert 0.0 <= result["accuracy_after"] <= 1.0
+    metrics = {"accuracy_before", "accuracy_after", "pixel_error_before", "pixel_error_after"}
+    assert set(result) == metrics | {f"wrist_{m}" for m in metrics} | {"seconds"}
+    assert 0.0 <= result["accuracy_after"] <= 1.0 and 0.0 <= result["wrist_accuracy_after"] <= 1.0
     changed = [k for k in before if not torch.equal(before[k], after[k])]
     assert changed, "grounding pretraining did not change the VLM"
     # SmolVLA's own loader (load_vlm_weights) reads the grounded VLM, tensor for tensor (it loads a

@@ -76,9 +76,8 @@ def test_every_stage_ran_and_left_its_outputs(tiny_run):
     pretrain = [line for line in commands if f"--policy.path={tiny_run / 'backbone'} " in line + " "]
     assert len(pretrain) == 1 and "--policy.train_expert_only=true" in pretrain[0]
     grounding = json.loads((tiny_run / "backbone/grounding.json").read_text())
-    assert set(grounding) == {
-        "accuracy_before", "accuracy_after", "pixel_error_before", "pixel_error_after", "seconds"
-    }
+    metrics = {"accuracy_before", "accuracy_after", "pixel_error_before", "pixel_error_after"}
+    assert set(grounding) == metrics | {f"wrist_{m}" for m in metrics} | {"seconds"}
     two_stage = json.loads((tiny_run / "two_stage/fuse.json").read_text())
     assert two_stage["n_episodes"] == 1 and len(two_stage["episodes"]) == 1
     # Stage 4: every description of the held-out frames was scored against a valid command.

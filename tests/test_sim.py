@@ -512,3 +512,29 @@ def test_privileged_target_probe_appends_the_target_position_to_the_state(task):
     np.testing.assert_allclose(probe_obs["agent_pos"][7:], target)
     # The probe is off by default: the recipes never see the target.
     assert plain_obs["agent_pos"].shape == (7,)
+
+
+def test_wrist_pixel_of_an_object_shows_its_colour_and_moves_with_the_gripper():
+    from lerobot_fuse.sim.objects import COLORS
+
+    env = FuseSimEnv(task="tabletop", sensors="vision", ambiguous_prob=0.0)
+    matched = checked = 0
+    for seed in range(10):
+        env.reset(seed=seed)
+        target = env.target_position()
+        for _ in range(5):  # low over the target, a little off to one side, turning
+            action = np.zeros(7, np.float32)
+            action[:3] = np.clip(np.array([target[0] + 0.03, target[1] - 0.02, 0.05]) - env.position, -0.05, 0.05)
+            action[5], action[6] = 0.1, 1.0
+            observation, *_ = env.step(action)
+        for placed in env.scene.objects:
+            column, row = env.cameras.wrist_pixel(placed.position[:2], env.position, float(env.rpy[2]))
+            if 0 <= column < 64 and 0 <= row < 64:
+                checked += 1
+                seen = observation["pixels"]["wrist"][int(row), int(column)].astype(int)
+                matched += np.abs(seen - np.array(COLORS[placed.spec.color])).sum() < 60
+    # Fingers or a disc's highlight may cover a centre now and then; a wrong map would match by chance.
+    assert checked >= 10 and matched >= 0.8 * checked
+    # The gripper straight above a point sees it at the image centre.
+    point = env.position[:2].copy()
+    np.testing.assert_allclose(env.cameras.wrist_pixel(point, env.position, 0.7), [32, 32], atol=1e-3)

@@ -46,19 +46,22 @@ POSITION_WEIGHT = 1.0
 TABLE_HALF = 0.25  # metres: target x, y are regressed in units of the table's half-width
 GROUNDING_TASKS = ("tabletop", "buttons")
 CAMERAS = ("primary", "wrist")
+APPROACH_SHARE = 0.5  # examples with the gripper low over the target
 
 
 def grounding_examples(rng: np.random.Generator, count: int, camera_size: int = 64) -> dict:
     """`count` (camera images, command, target x, y) examples from random `fuse_sim` scenes.
 
     Commands are the scene's simple instruction, or its visual one where that alone singles out the
-    target (both name what a camera can see); the gripper starts from a random place above the table
-    so the wrist camera sees different parts of the scene (up to three random moves from home).
+    target (both name what a camera can see). In `APPROACH_SHARE` of the examples the gripper has moved
+    low over the target, as in a grasp's approach, so the wrist camera sees it up close; in the others
+    it has made up to three random moves from home above the table.
 
     Returns:
         {"observation.images.<camera>": uint8 (count, H, W, 3), "task": list of str, "target": float32
         (count, 2) in table half-widths, "target_pixel": float32 (count, 2) column and row of the
-        target's centre in the third-person image}.
+        target's centre in the third-person image, "wrist_target_pixel": the same in the wrist image
+        (may lie outside it), "wrist_target_visible": bool (count,) whether it lies inside}.
     """
     from lerobot_fuse.language import COMMAND_ORDER
     from lerobot_fuse.sim.env import FuseSimEnv
@@ -72,14 +75,19 @@ def grounding_examples(rng: np.random.Generator, count: int, camera_size: int = 
     visual = COMMAND_ORDER.index("visual")
     images = {camera: [] for camera in CAMERAS}
     tasks, targets, pixels = [], [], []
+    wrist_pixels, wrist_visible = [], []
     for _ in range(count):
         env = envs[GROUNDING_TASKS[int(rng.integers(len(GROUNDING_TASKS)))]]
         observation, _ = env.reset(seed=int(rng.integers(2**31)))
-        for _ in range(int(rng.integers(4))):
-            move = np.zeros(7, np.float32)
-            move[:2] = rng.uniform(-0.05, 0.05, 2)
-            move[6] = 1.0  # open: the gripper only travels above the table
-            observation, *_ = env.step(move)
+        target = env.target_position()
+        if rng.random() < APPROACH_SHARE:
+            # Low over the target: the wrist view of an approaching grasp, where precision matters.
+            goal = np.array([*(target[:2] + rng.uniform(-0.07, 0.07, 2)), rng.uniform(0.02, 0.14)])
+            for _ in range(8):
+                observation = _move_open(env, goal - env.position)
+        else:
+            for _ in range(int(rng.integers(4))):
+                observation = _move_open(env, np.array([*rng.uniform(-0.05, 0.05, 2), 0.0]))
         scene = env.scene
         command = scene.simple_instruction
         if scene.unique_commands and scene.unique_commands[visual] and rng.random() < 0.5:
@@ -87,14 +95,29 @@ def grounding_examples(rng: np.random.Generator, count: int, camera_size: int = 
         for camera in CAMERAS:
             images[camera].append(observation["pixels"][camera])
         tasks.append(command)
-        target = env.target_position()
         targets.append(target[:2] / TABLE_HALF)
         pixels.append(env.cameras.world_to_pixel(target[:2], camera_size, camera_size, float(target[2])))
+        wrist = env.cameras.wrist_pixel(target[:2], env.position, float(env.rpy[2]))
+        wrist_pixels.append(wrist)
+        wrist_visible.append(bool(np.all((wrist >= 0) & (wrist < camera_size))))
     batch = {f"observation.images.{camera}": np.stack(images[camera]) for camera in CAMERAS}
     batch["task"] = tasks
     batch["target"] = np.stack(targets).astype(np.float32)
     batch["target_pixel"] = np.stack(pixels).astype(np.float32)
+    batch["wrist_target_pixel"] = np.stack(wrist_pixels).astype(np.float32)
+    batch["wrist_target_visible"] = np.array(wrist_visible)
     return batch
+
+
+def _move_open(env, translation: np.ndarray) -> dict:
+    """One step of `env` by `translation` (clipped to a step's reach) with the gripper open."""
+    from lerobot_fuse.sim.env import MAX_TRANSLATION
+
+    action = np.zeros(7, np.float32)
+    action[:3] = np.clip(translation, -MAX_TRANSLATION, MAX_TRANSLATION)
+    action[6] = 1.0  # open: the gripper only travels above the table
+    observation, *_ = env.step(action)
+    return observation
 
 
 class ExpertReadHead(nn.Module):
@@ -148,8 +171,9 @@ def _last_layer_keys_values(policy, batch: dict) -> tuple[Tensor, Tensor]:
     """SmolVLA's prefix (cameras, command, zero state) through its VLM, as the inference prefill runs it.
 
     Returns:
-        The last layer's cached keys and values (B, heads, tokens, head_dim) at the first
-        (third-person) camera's tokens: exactly what the expert's last cross-attention layer reads.
+        The last layer's cached keys and values (B, heads, cameras * tokens, head_dim) at the image
+        tokens, camera after camera in `policy.config.image_features` order: exactly what the expert's
+        last cross-attention layer reads there.
     """
     from lerobot.policies.smolvla.modeling_smolvla import make_att_2d_masks
 
@@ -167,9 +191,9 @@ def _last_layer_keys_values(policy, batch: dict) -> tuple[Tensor, Tensor]:
     )
     # The prefix is [camera 1 tokens, camera 2 tokens, command tokens, state] (SmolVLA's `embed_prefix`
     # without image special tokens, its default).
-    per_camera = model.vlm_with_expert.embed_image(images[0][:1]).shape[1]
+    image_tokens = len(images) * model.vlm_with_expert.embed_image(images[0][:1]).shape[1]
     last = cache.layers[len(cache.layers) - 1]
-    return last.keys[:, :, :per_camera], last.values[:, :, :per_camera]
+    return last.keys[:, :, :image_tokens], last.values[:, :, :image_tokens]
 
 
 def _to_policy_batch(examples: dict, tokenizer, state_dim: int, max_length: int) -> dict:
@@ -190,7 +214,8 @@ def _to_policy_batch(examples: dict, tokenizer, state_dim: int, max_length: int)
     )
     batch["tokens"] = encoded["input_ids"]
     batch["token_mask"] = encoded["attention_mask"].bool()
-    batch["target_pixel"] = torch.from_numpy(examples["target_pixel"])
+    for key in ("target_pixel", "wrist_target_pixel", "wrist_target_visible"):
+        batch[key] = torch.from_numpy(examples[key])
     return batch
 
 
@@ -228,10 +253,10 @@ def pretrain_grounding(
         progress: Show a tqdm progress bar.
 
     Returns:
-        {"accuracy_before", "accuracy_after", "pixel_error_before", "pixel_error_after", "seconds"}:
-        on held-out scenes, the share in which the head's query scores the target's image token
-        highest, and the mean distance in pixels between the pooled position and the target, before and
-        after.
+        {"accuracy_before", "accuracy_after", "pixel_error_before", "pixel_error_after", the same four
+        prefixed "wrist_", "seconds"}: on held-out scenes where the camera sees the target, the share in
+        which its head's query scores the target's image token highest, and the mean distance in pixels
+        between the pooled position and the target, before and after (unprefixed: third-person camera).
     """
     from lerobot.configs import FeatureType, PolicyFeature, PreTrainedConfig
     from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
@@ -258,10 +283,15 @@ def pretrain_grounding(
     tokenizer = AutoTokenizer.from_pretrained(vlm_dir)
     vlm = policy.model.vlm_with_expert.vlm
     text_config = vlm.config.text_config
-    head = ExpertReadHead(text_config.num_key_value_heads, text_config.head_dim)
+    cameras = [key.removeprefix("observation.images.") for key in config.image_features]
+    # One head per camera: what is the target, and where, is asked of each camera's tokens on its own
+    # (a third-person position is absolute, a wrist position is relative to the gripper).
+    heads = nn.ModuleDict(
+        {camera: ExpertReadHead(text_config.num_key_value_heads, text_config.head_dim) for camera in cameras}
+    )
     if config.add_image_special_tokens:
         raise ValueError("pretrain_grounding: expected SmolVLA's default add_image_special_tokens=False")
-    trained = list(vlm.parameters()) + list(head.parameters())
+    trained = list(vlm.parameters()) + list(heads.parameters())
     optimizer = torch.optim.AdamW(trained, lr=lr, weight_decay=0.01)
     warmup = max(1, steps // 20)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
@@ -276,27 +306,62 @@ def pretrain_grounding(
         config.tokenizer_max_length,
     )
 
-    def read(batch: dict) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    def read(batch: dict) -> dict[str, dict[str, Tensor]]:
+        """Per camera: scores, target token, pooled position, target position, visibility, own error."""
         keys, values = _last_layer_keys_values(policy, batch)
-        grid = round(keys.shape[2] ** 0.5)
-        labels = target_token(batch["target_pixel"], camera_size, grid)
-        scores, position = head(keys, values)
-        # Dense supervision that values carry where their token is: the centre of every token's cell.
-        own_error = nn.functional.mse_loss(
-            head.token_positions(values), _cell_centres(grid).expand(len(keys), -1, -1)
-        )
-        return scores, labels, position, batch["target_pixel"] / camera_size * 2 - 1, own_error
+        per_camera = keys.shape[2] // len(cameras)
+        grid = round(per_camera**0.5)
+        out = {}
+        for i, camera in enumerate(cameras):
+            tokens = slice(i * per_camera, (i + 1) * per_camera)
+            camera_keys, camera_values = keys[:, :, tokens], values[:, :, tokens]
+            pixel = batch["wrist_target_pixel" if camera == "wrist" else "target_pixel"]
+            visible = (
+                batch["wrist_target_visible"] if camera == "wrist" else torch.ones(len(keys), dtype=torch.bool)
+            )
+            scores, position = heads[camera](camera_keys, camera_values)
+            # Dense supervision that values carry where their token is: the centre of every token's cell.
+            own_error = nn.functional.mse_loss(
+                heads[camera].token_positions(camera_values), _cell_centres(grid).expand(len(keys), -1, -1)
+            )
+            out[camera] = {
+                "scores": scores,
+                "labels": target_token(pixel.clamp(0, camera_size - 1), camera_size, grid),
+                "position": position,
+                "target": pixel / camera_size * 2 - 1,
+                "visible": visible,
+                "own_error": own_error,
+            }
+        return out
 
-    def evaluate() -> tuple[float, float]:
+    def losses(camera_out: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """(pointing, position) losses over the examples whose target the camera sees."""
+        visible = camera_out["visible"]
+        if not visible.any():
+            zero = camera_out["own_error"] * 0
+            return zero, camera_out["own_error"]
+        scores = camera_out["scores"][visible]
+        pointing = nn.functional.cross_entropy(
+            scores.flatten(0, 1), camera_out["labels"][visible].repeat_interleave(scores.shape[1])
+        )
+        position = nn.functional.mse_loss(camera_out["position"][visible], camera_out["target"][visible])
+        return pointing, position + camera_out["own_error"]
+
+    def evaluate() -> dict[str, tuple[float, float]]:
+        """Per camera: pointing accuracy and pooled-position error in pixels, where the target is seen."""
         policy.eval()
         with torch.no_grad():
-            scores, labels, position, target, _ = read(eval_batch)
+            out = read(eval_batch)
         policy.train()
-        accuracy = float((scores.mean(1).argmax(1) == labels).float().mean())
-        pixel_error = float(((position - target) * camera_size / 2).norm(dim=1).mean())
-        return accuracy, pixel_error
+        metrics = {}
+        for camera, camera_out in out.items():
+            visible = camera_out["visible"]
+            found = camera_out["scores"].mean(1).argmax(1) == camera_out["labels"]
+            error = ((camera_out["position"] - camera_out["target"]) * camera_size / 2).norm(dim=1)
+            metrics[camera] = (float(found[visible].float().mean()), float(error[visible].mean()))
+        return metrics
 
-    before, error_before = evaluate()
+    before = evaluate()
     policy.train()
     bar = tqdm(range(steps), desc="grounding pretraining", disable=not progress)
     for _ in bar:
@@ -306,18 +371,17 @@ def pretrain_grounding(
             config.max_state_dim,
             config.tokenizer_max_length,
         )
-        scores, labels, position, target, own_error = read(batch)
-        pointing = nn.functional.cross_entropy(
-            scores.flatten(0, 1), labels.repeat_interleave(scores.shape[1])
-        )
-        loss = pointing + POSITION_WEIGHT * (nn.functional.mse_loss(position, target) + own_error)
+        out = read(batch)
+        per_camera = {camera: losses(camera_out) for camera, camera_out in out.items()}
+        pointing = sum(p for p, _ in per_camera.values())
+        loss = pointing + POSITION_WEIGHT * sum(q for _, q in per_camera.values())
         optimizer.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(trained, 1.0)
         optimizer.step()
         scheduler.step()
         bar.set_postfix(pointing=f"{pointing.item():.3f}", loss=f"{loss.item():.3f}")
-    after, error_after = evaluate()
+    after = evaluate()
     vlm.save_pretrained(vlm_dir)
     config.input_features = declared
     # Written as `make_tiny_backbone` writes it (relative VLM folder, SmolVLA's default freezing).
@@ -325,21 +389,20 @@ def pretrain_grounding(
     config.freeze_vision_encoder = True
     config.train_expert_only = True
     policy.save_pretrained(backbone_dir)
-    result = {
-        "accuracy_before": before,
-        "accuracy_after": after,
-        "pixel_error_before": error_before,
-        "pixel_error_after": error_after,
-        "seconds": time.perf_counter() - start,
-    }
-    logger.info(
-        "Grounding pretraining of %s: target token found in %.0f%% -> %.0f%% of new scenes, position "
-        "error %.1f -> %.1f pixels (%.0f s)",
-        backbone_dir,
-        100 * before,
-        100 * after,
-        error_before,
-        error_after,
-        result["seconds"],
-    )
+    result = {"seconds": time.perf_counter() - start}
+    for camera in cameras:
+        # The third-person camera keeps the unprefixed names (the first grounding runs had only it).
+        prefix = "" if camera == "primary" else f"{camera}_"
+        result[f"{prefix}accuracy_before"], result[f"{prefix}pixel_error_before"] = before[camera]
+        result[f"{prefix}accuracy_after"], result[f"{prefix}pixel_error_after"] = after[camera]
+        logger.info(
+            "Grounding pretraining of %s, %s camera: target token found in %.0f%% -> %.0f%% of new scenes "
+            "(where it is in view), position error %.1f -> %.1f pixels",
+            backbone_dir,
+            camera,
+            100 * before[camera][0],
+            100 * after[camera][0],
+            before[camera][1],
+            after[camera][1],
+        )
     return result

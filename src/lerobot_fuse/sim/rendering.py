@@ -97,6 +97,29 @@ class SceneRenderer:
         row = (TABLE_HALF - xy[1] - z * HEIGHT_PARALLAX) / (2 * TABLE_HALF) * height
         return np.array([col, row], np.float32)
 
+    def _wrist_px_per_m(self, z: float) -> float:
+        # The wrist camera looks straight down from the fingertips: higher up, it sees more table.
+        return self.width / (2 * (0.04 + 0.5 * max(z, 0.0)))
+
+    def _wrist_to_static(self, ee_position: np.ndarray, yaw: float) -> np.ndarray:
+        """The 2x3 affine map from wrist pixels to high-resolution static-layer pixels."""
+        x, y, z = (float(v) for v in ee_position)
+        scale = (self.hi_width / (2 * TABLE_HALF)) / self._wrist_px_per_m(z)
+        cos, sin = np.cos(yaw), np.sin(yaw)
+        centre_hi = self.world_to_pixel(np.array([x, y]), self.hi_height, self.hi_width)
+        linear = scale * np.array([[cos, -sin], [sin, cos]], np.float64)
+        offset = centre_hi - linear @ np.array([self.width / 2, self.height / 2])
+        return np.concatenate([linear, offset[:, None]], axis=1)
+
+    def wrist_pixel(self, xy: np.ndarray, ee_position: np.ndarray, yaw: float) -> np.ndarray:
+        """Pixel coordinates (col, row) of table point `xy` (z = 0) in the wrist image.
+
+        The result may lie outside the image (the point is then out of view).
+        """
+        matrix = self._wrist_to_static(ee_position, yaw)
+        static = self.world_to_pixel(np.asarray(xy), self.hi_height, self.hi_width)
+        return np.linalg.solve(matrix[:, :2], static - matrix[:, 2]).astype(np.float32)
+
     def invalidate(self) -> None:
         """Marks the static layer stale (an object or button changed)."""
         self._static_hi = None
@@ -188,24 +211,16 @@ class SceneRenderer:
             draw_object(primary, scene.objects[held].spec, grip, px_per_m)
         self._draw_fingers(primary, grip, yaw, opening, px_per_m, FINGER_RGB)
 
-        wrist_px_per_m = self.width / (2 * (0.04 + 0.5 * max(z, 0.0)))
+        wrist_px_per_m = self._wrist_px_per_m(z)
         inside_bag = in_bag_footprint and z < BAG_RIM_HEIGHT
         if inside_bag:
             wrist = np.empty((self.height, self.width, 3), np.uint8)
             wrist[:] = DARK_RGB
             finger_rgb = (22, 22, 26)
         else:
-            # Inverse map: wrist pixel -> high-resolution static-layer pixel.
-            hi_per_m = self.hi_width / (2 * TABLE_HALF)
-            scale = hi_per_m / wrist_px_per_m
-            cos, sin = np.cos(yaw), np.sin(yaw)
-            centre_hi = self.world_to_pixel(np.array([x, y]), self.hi_height, self.hi_width)
-            linear = scale * np.array([[cos, -sin], [sin, cos]], np.float64)
-            offset = centre_hi - linear @ np.array([self.width / 2, self.height / 2])
-            matrix = np.concatenate([linear, offset[:, None]], axis=1)
             wrist = cv2.warpAffine(
                 self._static_hi,
-                matrix,
+                self._wrist_to_static(ee_position, yaw),
                 (self.width, self.height),
                 flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                 borderMode=cv2.BORDER_CONSTANT,
