@@ -59,7 +59,8 @@ def test_grounding_examples_show_the_target_up_close_to_the_wrist_camera():
     # tray (the colour match itself is tested on the renderer, test_sim.py).
     background = np.array([TABLE_RGB, TRAY_RGB])
     hits = [
-        np.abs(examples["observation.images.wrist"][i, int(r), int(c)].astype(int) - background).sum(1).min() > 40
+        np.abs(examples["observation.images.wrist"][i, int(r), int(c)].astype(int) - background).sum(1).min()
+        > 40
         for i, (c, r) in enumerate(pixels)
         if visible[i]
     ]

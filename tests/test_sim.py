@@ -524,7 +524,9 @@ def test_wrist_pixel_of_an_object_shows_its_colour_and_moves_with_the_gripper():
         target = env.target_position()
         for _ in range(5):  # low over the target, a little off to one side, turning
             action = np.zeros(7, np.float32)
-            action[:3] = np.clip(np.array([target[0] + 0.03, target[1] - 0.02, 0.05]) - env.position, -0.05, 0.05)
+            action[:3] = np.clip(
+                np.array([target[0] + 0.03, target[1] - 0.02, 0.05]) - env.position, -0.05, 0.05
+            )
             action[5], action[6] = 0.1, 1.0
             observation, *_ = env.step(action)
         for placed in env.scene.objects:

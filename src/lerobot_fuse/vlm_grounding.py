@@ -317,7 +317,9 @@ def pretrain_grounding(
             camera_keys, camera_values = keys[:, :, tokens], values[:, :, tokens]
             pixel = batch["wrist_target_pixel" if camera == "wrist" else "target_pixel"]
             visible = (
-                batch["wrist_target_visible"] if camera == "wrist" else torch.ones(len(keys), dtype=torch.bool)
+                batch["wrist_target_visible"]
+                if camera == "wrist"
+                else torch.ones(len(keys), dtype=torch.bool)
             )
             scores, position = heads[camera](camera_keys, camera_values)
             # Dense supervision that values carry where their token is: the centre of every token's cell.
