@@ -175,3 +175,17 @@ def test_paligemma_checkpoints_load_with_lerobots_own_loader(backbone_type, tmp_
         main(
             ["make-tiny-backbone", str(tmp_path / "g"), "--backbone", backbone_type, "--grounding-steps", "1"]
         )
+
+
+def test_make_tiny_backbone_cli_keeps_and_prints_the_grounding_result(tmp_path, capsys):
+    import json
+
+    from lerobot_fuse.backbones.tiny_backbone import GROUNDING_RESULT
+    from lerobot_fuse.cli import main
+
+    directory = tmp_path / "grounded"
+    assert main(["make-tiny-backbone", str(directory), "--size", "cpu", "--grounding-steps", "2"]) == 0
+    saved = json.loads((directory / GROUNDING_RESULT).read_text())
+    assert {"accuracy_after", "wrist_pixel_error_after"} <= set(saved) and saved["seconds"] > 0
+    printed = capsys.readouterr().out
+    assert json.loads(printed[printed.rindex("{\n") :]) == saved

@@ -19,12 +19,14 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import json
 from pathlib import Path
 
 from lerobot_fuse.language import COMMAND_ORDER, button_commands, rephrase, template_commands
 from lerobot_fuse.resources import cpu_preset
 
 VLM_SUBDIR = "vlm"
+GROUNDING_RESULT = "grounding.json"  # what `--grounding-steps` measured, beside the checkpoint
 PALIGEMMA_BUILDERS = {
     "pi0": "lerobot_fuse.backbones.pi0:make_tiny_pi0",
     "pi05": "lerobot_fuse.backbones.pi05:make_tiny_pi05",
@@ -340,5 +342,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.grounding_steps > 0:
         from lerobot_fuse.vlm_grounding import pretrain_grounding
 
-        pretrain_grounding(args.out_dir, steps=args.grounding_steps, seed=args.seed)
+        result = pretrain_grounding(args.out_dir, steps=args.grounding_steps, seed=args.seed)
+        # Kept beside the checkpoint (as `reproduce` keeps it) and shown: the run is minutes long.
+        (Path(args.out_dir) / GROUNDING_RESULT).write_text(json.dumps(result, indent=2))
+        print(json.dumps(result, indent=2))
     return 0

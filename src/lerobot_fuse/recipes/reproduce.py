@@ -169,7 +169,7 @@ def _make_backbone(run: Run) -> None:
 
     A backbone without its completion marker (an interrupted grounding) is rebuilt.
     """
-    from lerobot_fuse.backbones.tiny_backbone import make_tiny_backbone
+    from lerobot_fuse.backbones.tiny_backbone import GROUNDING_RESULT, make_tiny_backbone
     from lerobot_fuse.sim.env import STATE_DIM
 
     marker = run.backbone / ".complete"
@@ -183,7 +183,7 @@ def _make_backbone(run: Run) -> None:
         from lerobot_fuse.vlm_grounding import pretrain_grounding
 
         result = pretrain_grounding(run.backbone, steps=run.scale.grounding_steps)
-        (run.backbone / "grounding.json").write_text(json.dumps(result, indent=2))
+        (run.backbone / GROUNDING_RESULT).write_text(json.dumps(result, indent=2))
     marker.write_text("")
 
 
