@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import logging
 import json
+import logging
 from pathlib import Path
 
 from lerobot_fuse.language import COMMAND_ORDER, button_commands, rephrase, template_commands
