@@ -72,15 +72,22 @@ def concat_groups(groups: list[TokenGroup]) -> tuple[Tensor, Tensor, Tensor]:
 
 
 def prefix_attention(visible: Tensor, roles: Tensor) -> Tensor:
-    """(B, L, L) bool mask: entry [b, i, j] is true when token i may attend to token j."""
+    """(B, L, L) bool mask: entry [b, i, j] is true when token i may attend to token j.
+
+    Args:
+        visible: (B, L) visibility.
+        roles: (L,) roles shared by the batch, or (B, L) per sample (segments of different layouts
+            stacked along the batch, `batch_segments`).
+    """
     table = torch.tensor(
         [[ATTENDS[Role(q)][Role(k)] for k in range(len(Role))] for q in range(len(Role))],
         dtype=torch.bool,
         device=visible.device,
     )
-    allowed = table[roles[:, None], roles[None, :]]
-    attend = allowed[None] & visible[:, None, :]
-    eye = torch.eye(roles.shape[0], dtype=torch.bool, device=visible.device)
+    roles = roles if roles.ndim == 2 else roles[None]
+    allowed = table[roles[:, :, None], roles[:, None, :]]
+    attend = allowed & visible[:, None, :]
+    eye = torch.eye(roles.shape[1], dtype=torch.bool, device=visible.device)
     return attend | eye[None]
 
 
@@ -89,27 +96,108 @@ def position_ids(visible: Tensor) -> Tensor:
     return torch.cumsum(visible.long(), dim=1) - 1
 
 
-def packed_prefixes(segments: list[tuple[Tensor, Tensor]]) -> tuple[Tensor, Tensor]:
-    """Attention mask and positions of independent prefixes packed into one sequence.
+@dataclass
+class SegmentBatch:
+    """Independent prefixes of similar length stacked along the batch for one trunk call.
 
-    Each segment, given as its (visibility (B, L_i), roles (L_i,)), keeps its own `prefix_attention` and
-    `position_ids`; no token attends across segments. A trunk run over the packed sequence gives every
-    segment's tokens exactly the outputs a run over that segment alone would.
+    Attributes:
+        indices: Which segments (positions in the list given to `batch_segments`), in stacking order:
+            rows ``k * B : (k + 1) * B`` hold segment ``indices[k]``.
+        lengths: Each stacked segment's own length (its tokens come first in its rows, padding after).
+        embeddings: (len(indices) * B, L, D), L the longest of them; padding is zeros.
+        attention: (len(indices) * B, L, L) each segment's own `prefix_attention`; padding is invisible.
+        positions: (len(indices) * B, L) each segment's own `position_ids`.
+    """
+
+    indices: list[int]
+    lengths: list[int]
+    embeddings: Tensor
+    attention: Tensor
+    positions: Tensor
+
+
+def batch_segments(
+    segments: list[tuple[Tensor, Tensor, Tensor]], min_fill: float = 0.5
+) -> list[SegmentBatch]:
+    """Groups independent prefixes into trunk calls: similar lengths stacked along the batch.
+
+    No token attends across segments, so each segment's outputs are those of a call on it alone; the
+    attention computed is the sum of the segments' own (squared lengths), not that of one long packed
+    sequence. Segments shorter than `min_fill` times a call's longest go to the next call, so padding
+    costs at most ``1 / min_fill`` times the tokens of a call.
+
+    Args:
+        segments: Per segment, the (embeddings (B, L_i, D), visibility (B, L_i), roles (L_i,)) of
+            `concat_groups`.
+        min_fill: Shortest segment length that joins a call, as a fraction of its longest.
+    """
+    order = sorted(range(len(segments)), key=lambda i: -segments[i][0].shape[1])
+    calls: list[list[int]] = []
+    for index in order:
+        if not calls or segments[index][0].shape[1] < min_fill * segments[calls[-1][0]][0].shape[1]:
+            calls.append([])
+        calls[-1].append(index)
+    batches = []
+    for indices in calls:
+        length = segments[indices[0]][0].shape[1]
+        embeddings, visible, roles = [], [], []
+        for index in indices:
+            tokens, seen, role = segments[index]
+            pad = length - tokens.shape[1]
+            embeddings.append(torch.nn.functional.pad(tokens, (0, 0, 0, pad)))
+            visible.append(torch.nn.functional.pad(seen, (0, pad), value=False))
+            padded_roles = torch.nn.functional.pad(role, (0, pad), value=int(Role.CONTEXT))
+            roles.append(padded_roles[None].expand(tokens.shape[0], -1))
+        visible_all = torch.cat(visible)
+        batches.append(
+            SegmentBatch(
+                indices=indices,
+                lengths=[segments[i][0].shape[1] for i in indices],
+                embeddings=torch.cat(embeddings),
+                attention=prefix_attention(visible_all, torch.cat(roles)),
+                positions=position_ids(visible_all),
+            )
+        )
+    return batches
+
+
+def shared_block_attention(
+    shared: tuple[Tensor, Tensor], segments: list[tuple[Tensor, Tensor]], sees_shared: list[bool]
+) -> tuple[Tensor, Tensor]:
+    """Attention mask and positions of one sequence: a shared block, then segments that may read it.
+
+    The shared block's tokens attend among themselves only (`prefix_attention`), so their outputs are
+    computed once for every segment that reads them. Segment i's tokens attend to their own segment by
+    `prefix_attention` and, when ``sees_shared[i]``, to the visible shared tokens as the role rules
+    allow; its positions continue after the shared block's when it reads it and start at 0 otherwise,
+    so a segment's tokens get exactly the attention and positions they would have after the shared
+    block in a prefix of their own in which the shared tokens do not attend to them.
+
+    Args:
+        shared: The shared block's (visibility (B, S), roles (S,)).
+        segments: Per segment, (visibility (B, L_i), roles (L_i,)).
+        sees_shared: Per segment, whether it reads the shared block.
 
     Returns:
-        (B, L, L) bool attention mask (block-diagonal) and (B, L) positions, L = sum of the L_i.
+        (B, S + sum L_i, S + sum L_i) bool attention mask and (B, S + sum L_i) positions.
     """
-    batch = segments[0][0].shape[0]
-    total = sum(visible.shape[1] for visible, _ in segments)
-    device = segments[0][0].device
-    attention = torch.zeros(batch, total, total, dtype=torch.bool, device=device)
-    start = 0
-    for visible, roles in segments:
+    shared_visible, shared_roles = shared
+    batch, size = shared_visible.shape
+    total = size + sum(visible.shape[1] for visible, _ in segments)
+    attention = torch.zeros(batch, total, total, dtype=torch.bool, device=shared_visible.device)
+    attention[:, :size, :size] = prefix_attention(shared_visible, shared_roles)
+    positions = [position_ids(shared_visible)]
+    start = size
+    for (visible, roles), sees in zip(segments, sees_shared, strict=True):
         end = start + visible.shape[1]
-        attention[:, start:end, start:end] = prefix_attention(visible, roles)
+        # The segment as the tail of a prefix [shared, segment]: its rows of that prefix's mask.
+        joint_visible = torch.cat([shared_visible & sees, visible], dim=1)
+        joint = prefix_attention(joint_visible, torch.cat([shared_roles, roles]))[:, size:]
+        attention[:, start:end, :size] = joint[:, :, :size]
+        attention[:, start:end, start:end] = joint[:, :, size:]
+        positions.append(position_ids(joint_visible)[:, size:])
         start = end
-    positions = torch.cat([position_ids(visible) for visible, _ in segments], dim=1)
-    return attention, positions
+    return attention, torch.cat(positions, dim=1)
 
 
 def with_action_suffix(

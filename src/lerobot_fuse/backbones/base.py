@@ -12,10 +12,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar
 
+import torch
 from safetensors.torch import load_file
 from torch import Tensor, nn
 
-from lerobot_fuse.attention import TokenGroup
+from lerobot_fuse.attention import (
+    TokenGroup,
+    batch_segments,
+    concat_groups,
+    position_ids,
+    prefix_attention,
+    shared_block_attention,
+)
 
 
 def resolve_checkpoint_dir(path: str) -> Path:
@@ -120,17 +128,50 @@ class Backbone(nn.Module, ABC):
     def text_features(self, tokens: Tensor) -> Tensor:
         """The text features of tokens (B, T) -> (B, T, width), for the contrastive loss."""
 
-    @abstractmethod
+    def run_prefix(self, embeddings: Tensor, attention: Tensor, positions: Tensor) -> Tensor:
+        """Runs the trunk over prefix embeddings (B, L, D) with a (B, L, L) bool mask and (B, L) positions.
+
+        Returns its output tokens (B, L, width). A backbone whose trunk takes no arbitrary attention mask
+        overrides `encode`, `encode_segments` and `encode_shared` instead.
+        """
+        raise NotImplementedError(f"{type(self).__name__} takes no arbitrary attention mask")
+
     def encode(self, groups: list[TokenGroup]) -> Tensor:
         """Runs the trunk over a prefix; returns its output tokens (B, L, width)."""
+        embeddings, visible, roles = concat_groups(groups)
+        return self.run_prefix(embeddings, prefix_attention(visible, roles), position_ids(visible))
 
     def encode_segments(self, segments: list[list[TokenGroup]]) -> list[Tensor]:
         """Runs the trunk over several independent prefixes; returns each one's output tokens.
 
-        The default runs `encode` once per prefix; a backbone that accepts an arbitrary attention mask
-        packs them into one call (`lerobot_fuse.attention.packed_prefixes`) with the same outputs.
+        Prefixes of similar length are stacked along the batch, one trunk call per group
+        (`lerobot_fuse.attention.batch_segments`): the outputs are those of one call per prefix, and no
+        attention is computed between tokens of different prefixes.
         """
-        return [self.encode(groups) for groups in segments]
+        outputs: list[Tensor | None] = [None] * len(segments)
+        for call in batch_segments([concat_groups(groups) for groups in segments]):
+            out = self.run_prefix(call.embeddings, call.attention, call.positions)
+            for rows, index, length in zip(
+                out.chunk(len(call.indices)), call.indices, call.lengths, strict=True
+            ):
+                outputs[index] = rows[:, :length]
+        return outputs
+
+    def encode_shared(
+        self, shared: list[TokenGroup], segments: list[list[TokenGroup]], sees_shared: list[bool]
+    ) -> list[Tensor]:
+        """Runs the trunk once over a shared block and segments that read it; returns each segment's outputs.
+
+        The shared block attends to itself only, so it is computed once for all segments
+        (`lerobot_fuse.attention.shared_block_attention`); each segment sees it when `sees_shared` says so.
+        """
+        embeddings, visible, roles = concat_groups(shared)
+        parts = [concat_groups(groups) for groups in segments]
+        attention, positions = shared_block_attention(
+            (visible, roles), [(v, r) for _, v, r in parts], sees_shared
+        )
+        out = self.run_prefix(torch.cat([embeddings, *(e for e, _, _ in parts)], dim=1), attention, positions)
+        return list(out[:, embeddings.shape[1] :].split([e.shape[1] for e, _, _ in parts], dim=1))
 
     @abstractmethod
     def action_loss(

@@ -38,7 +38,6 @@ from lerobot_fuse.attention import (
     Role,
     TokenGroup,
     concat_groups,
-    packed_prefixes,
     position_ids,
     prefix_attention,
     with_action_suffix,
@@ -336,7 +335,7 @@ class PaliGemmaBackbone(Backbone):
     def _trunk_dtype(self) -> torch.dtype:
         return self.trunk.paligemma.model.language_model.layers[0].self_attn.q_proj.weight.dtype
 
-    def _run_prefix(self, embeddings: Tensor, attention: Tensor, positions: Tensor) -> Tensor:
+    def run_prefix(self, embeddings: Tensor, attention: Tensor, positions: Tensor) -> Tensor:
         (outputs, _), _ = self.trunk.forward(
             attention_mask=prepare_attention_masks_4d(attention),
             position_ids=positions,
@@ -346,17 +345,6 @@ class PaliGemmaBackbone(Backbone):
         )
         return outputs.to(torch.float32)
 
-    def encode(self, groups: list[TokenGroup]) -> Tensor:
-        embeddings, visible, roles = concat_groups(groups)
-        return self._run_prefix(embeddings, prefix_attention(visible, roles), position_ids(visible))
-
-    def encode_segments(self, segments: list[list[TokenGroup]]) -> list[Tensor]:
-        parts = [concat_groups(groups) for groups in segments]
-        attention, positions = packed_prefixes([(visible, roles) for _, visible, roles in parts])
-        outputs = self._run_prefix(torch.cat([e for e, _, _ in parts], dim=1), attention, positions)
-        return list(outputs.split([e.shape[1] for e, _, _ in parts], dim=1))
-
-    # --- actions -------------------------------------------------------------------------------------
     def embed_suffix(self, observation: Observation, noisy_actions: Tensor, time: Tensor):
         """LeRobot's `embed_suffix` of the backbone: (tokens, visibility, block starts, adaRMS condition)."""
         raise NotImplementedError

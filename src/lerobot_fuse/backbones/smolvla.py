@@ -26,7 +26,6 @@ from lerobot_fuse.attention import (
     TokenGroup,
     causal_blocks,
     concat_groups,
-    packed_prefixes,
     position_ids,
     prefix_attention,
     with_action_suffix,
@@ -161,17 +160,7 @@ class SmolVLABackbone(Backbone):
     def text_features(self, tokens: Tensor) -> Tensor:
         return self.vlm.embed_language_tokens(tokens)
 
-    def encode(self, groups: list[TokenGroup]) -> Tensor:
-        embeddings, visible, roles = concat_groups(groups)
-        return self._run_prefix(embeddings, prefix_attention(visible, roles), position_ids(visible))
-
-    def encode_segments(self, segments: list[list[TokenGroup]]) -> list[Tensor]:
-        parts = [concat_groups(groups) for groups in segments]
-        attention, positions = packed_prefixes([(visible, roles) for _, visible, roles in parts])
-        outputs = self._run_prefix(torch.cat([e for e, _, _ in parts], dim=1), attention, positions)
-        return list(outputs.split([e.shape[1] for e, _, _ in parts], dim=1))
-
-    def _run_prefix(self, embeddings: Tensor, attention: Tensor, positions: Tensor) -> Tensor:
+    def run_prefix(self, embeddings: Tensor, attention: Tensor, positions: Tensor) -> Tensor:
         # A cache is requested only because SmolVLA's prefix-only path runs every layer as
         # self-attention when it fills one; the cache itself is discarded.
         (outputs, _), _ = self.vlm.forward(

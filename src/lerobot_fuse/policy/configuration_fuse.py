@@ -23,7 +23,7 @@ from lerobot_fuse.vocabulary import (
 )
 
 SENSOR_NAMES = SENSORS
-AUXILIARY_PASS_LAYOUTS = ("packed", "masked")
+AUXILIARY_PASS_LAYOUTS = ("packed", "masked", "shared_cameras")
 
 
 @PreTrainedConfig.register_subclass("fuse")
@@ -106,12 +106,18 @@ class FuseConfig(PreTrainedConfig):
         generative_combinations_per_step: How many of the 7 sensor combinations the generative loss
             samples per step, uniformly without replacement (7: all of them every step, the faithful
             mode of the released code; fewer trades signal for speed).
-        auxiliary_pass_layout: How the auxiliary (contrastive and generative) passes run. "packed": each
-            pass holds only the tokens it shows (a hidden sensor's tokens are left out, not masked), the
-            all-sensor generative pass is the contrastive pass, and all passes go into one trunk call
-            as independent blocks of one sequence; the readout outputs equal "masked"'s. "masked": every
-            pass holds the whole prefix with the hidden sensors masked through attention, one pass per
-            loss, batched (the released code's layout and the reference the tests compare with).
+        auxiliary_pass_layout: How the auxiliary (contrastive and generative) passes run. "packed" (the
+            default, faithful): each pass holds only the tokens it shows (a hidden sensor's tokens are
+            left out, not masked), the all-sensor generative pass is the contrastive pass, and passes of
+            similar length are stacked along the batch (one trunk call for those with cameras, one for
+            those without); the readout outputs equal "masked"'s. "masked": every pass holds the whole
+            prefix with the hidden sensors masked through attention, one pass per loss, batched (the
+            released code's layout and the reference the tests compare with). "shared_cameras" (faster,
+            not faithful): in the auxiliary passes the camera tokens attend to the cameras only, so they
+            are computed once and read by every pass that shows them; the passes without cameras and the
+            cameras-only pass are unchanged, in the others the camera tokens do not see the pass's tactile
+            and audio tokens (the sensor tokens and readouts still see the cameras). The action pass is
+            the same in every layout.
         beta: Weight of the generative loss.
         lambda_: Weight of the contrastive loss (``lambda`` is a Python keyword).
         rephrase_prob: Probability that the sampled command is replaced by one of its rephrasings.

@@ -3,9 +3,10 @@
 `FusePolicy` is LeRobot's glue (loss dict, action queue, checkpoint loading); `FuseModel` holds the
 FuSe modules: the sensor encoders (`encoders.py`), the language readouts (`readouts.py`), the two
 auxiliary heads (`contrastive.py`, `generative.py`) and the backbone adapter (`backbones/`), with the
-attention rules of `attention.py`. One training step runs the action pass and, packed together into
-one trunk call, the contrastive pass (all sensors, no language) and the generative passes (one per
-sampled sensor combination, holding only that combination's tokens, no language).
+attention rules of `attention.py`. One training step runs the action pass and the auxiliary passes:
+the contrastive pass (all sensors, no language) and the generative passes (one per sampled sensor
+combination, holding only that combination's tokens, no language), passes of similar length stacked
+along the batch into one trunk call (`auxiliary_pass_layout` names the alternatives).
 """
 
 from __future__ import annotations
@@ -181,9 +182,13 @@ class FuseModel(nn.Module):
         """Readout outputs (P, B, R, D) of one trunk call holding P no-language passes.
 
         Each pass shows only the sensors it names ("visual" = the cameras). With the "packed" layout the
-        other sensors' tokens are left out of the pass and the passes are packed into one sequence;
-        with "masked" every pass holds the whole prefix, the other sensors masked, and the passes are
-        batched. Both give the same outputs (`lerobot_fuse.attention`: hidden tokens change nothing).
+        other sensors' tokens are left out of the pass and passes of similar length are stacked along
+        the batch (`Backbone.encode_segments`); with "masked" every pass holds the whole prefix, the
+        other sensors masked, and the passes are batched. Both give the same outputs
+        (`lerobot_fuse.attention`: hidden tokens change nothing). "shared_cameras" computes the camera
+        tokens once, attending to cameras only, and every pass that shows them reads them
+        (`Backbone.encode_shared`): passes without cameras or with cameras alone are unchanged, the
+        others differ in that their camera tokens do not see the pass's tactile or audio tokens.
         """
         batch_size = observation.batch_size
         readouts = self.readouts.group(batch_size)
@@ -193,7 +198,16 @@ class FuseModel(nn.Module):
         prefix = self.backbone.prefix(observation, list(sensors.values()), with_language=False)
         named = [(VISUAL if id(g) in cameras else sensor_of.get(id(g)), g) for g in prefix]
         named.append((None, readouts))
-        if self.config.auxiliary_pass_layout == "packed":
+        layout = self.config.auxiliary_pass_layout
+        if layout == "shared_cameras" and any(VISUAL in shown for shown in passes):
+            shared = [g for sensor, g in named if sensor == VISUAL]
+            segments = [
+                [g for sensor, g in named if sensor is None or (sensor != VISUAL and sensor in shown)]
+                for shown in passes
+            ]
+            outputs = self.backbone.encode_shared(shared, segments, [VISUAL in shown for shown in passes])
+            return torch.stack([out[:, -readouts.tokens.shape[1] :] for out in outputs])
+        if layout != "masked":  # "packed", and "shared_cameras" when no pass shows the cameras
             segments = [[g for sensor, g in named if sensor is None or sensor in shown] for shown in passes]
             outputs = self.backbone.encode_segments(segments)
             return torch.stack([out[:, -readouts.tokens.shape[1] :] for out in outputs])
@@ -221,9 +235,9 @@ class FuseModel(nn.Module):
         everything = frozenset(MODALITIES)
         contrastive_passes = [everything] if config.lambda_ > 0 else []
         passes = contrastive_passes + (combos if config.beta > 0 else [])
-        # The all-sensor generative pass is the contrastive pass: "packed" runs it once.
+        # The all-sensor generative pass is the contrastive pass: "packed" and "shared_cameras" run it once.
         generative_index = list(range(len(contrastive_passes), len(passes)))
-        if config.auxiliary_pass_layout == "packed":
+        if config.auxiliary_pass_layout != "masked":
             passes = list(dict.fromkeys(passes))
             generative_index = [passes.index(c) for c in combos] if config.beta > 0 else []
         outputs = self.readout_outputs(observation, sensors, passes)
