@@ -193,6 +193,17 @@ class Backbone(nn.Module, ABC):
     ) -> Tensor:
         """Normalised actions (B, chunk, action_dim) for a prefix (the padding is cut off here)."""
 
+    def checkpoint_state_dict(self) -> dict[str, Tensor]:
+        """The backbone checkpoint's tensors under the checkpoint's key names (``model.safetensors``).
+
+        An adapter whose checkpoints come in other key layouts remaps them here (pi0/pi05: LeRobot's own
+        remapping of openpi's names).
+        """
+        weights = self.checkpoint_dir / "model.safetensors"
+        if not weights.is_file():
+            raise FileNotFoundError(f"backbone_path: no model.safetensors in {self.checkpoint_dir}")
+        return load_file(str(weights))
+
     def load_pretrained_weights(self) -> dict[str, list[str]]:
         """Loads the backbone checkpoint into `module_name`.
 
@@ -200,12 +211,9 @@ class Backbone(nn.Module, ABC):
             {"loaded", "missing", "unexpected", "mismatched"}: key lists; "loaded" and "missing" are named
             in this adapter's namespace (``<module_name>.<key>``), the others in the checkpoint's.
         """
-        weights = self.checkpoint_dir / "model.safetensors"
-        if not weights.is_file():
-            raise FileNotFoundError(f"backbone_path: no model.safetensors in {self.checkpoint_dir}")
         state = {
             key.removeprefix(self.checkpoint_prefix): value
-            for key, value in load_file(str(weights)).items()
+            for key, value in self.checkpoint_state_dict().items()
             if key.startswith(self.checkpoint_prefix)
         }
         module = getattr(self, self.module_name)

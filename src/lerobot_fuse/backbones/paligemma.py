@@ -20,6 +20,7 @@ import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import ClassVar
 
 import torch
@@ -287,6 +288,24 @@ class PaliGemmaBackbone(Backbone):
         for key, value in config_overrides.items():
             setattr(config, key, value)
         return cls.policy_class.from_pretrained(checkpoint_dir, config=config)
+
+    def checkpoint_state_dict(self) -> dict[str, Tensor]:
+        """The checkpoint's tensors as LeRobot's `PI0Policy`/`PI05Policy.from_pretrained` remaps them.
+
+        LeRobot's own `_fix_pytorch_state_dict_keys` (openpi's PyTorch names: pi0's ``time_mlp_*`` as
+        ``action_time_mlp_*`` and the reverse for pi05, expert norms dropped where adaRMS replaces them,
+        PaliGemma's LM head copied into its tied token embeddings), then ``model.`` prepended where
+        missing, as its `from_pretrained` does: FuSe loads what LeRobot loads, from LeRobot-format
+        checkpoints (``lerobot/pi0_base``) and openpi PyTorch ones alike.
+        """
+        state = super().checkpoint_state_dict()
+        # The method reads only `self.model` (the core) of the policy it belongs to.
+        fixed = self.policy_class._fix_pytorch_state_dict_keys(  # noqa: SLF001
+            SimpleNamespace(model=self.core), state, self.policy_config
+        )
+        return {
+            key if key.startswith(self.checkpoint_prefix) else f"model.{key}": v for key, v in fixed.items()
+        }
 
     # --- observation -------------------------------------------------------------------------------
     def camera_groups(self, batch: dict[str, Tensor]) -> list[TokenGroup]:
