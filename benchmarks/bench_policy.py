@@ -21,6 +21,15 @@ Usage:
     .venv/bin/python benchmarks/bench_policy.py --backbones smolvla pi0 pi05 --sizes tiny base \
         --encoders small paper --batch 2 --reps 3 --fuse-modes masked faithful default
 
+`--sizes base` for pi0/pi05 is the published architecture (gemma_2b + gemma_300m, SigLIP So400m at 224;
+LeRobot's own config and classes, random init, no download). One float32 copy of its weights is about
+13 GB, so it is built once, in bfloat16 (LeRobot's `dtype="bfloat16"`: SigLIP and the norms stay float32)
+and both policies use that one module: FuSe is built around it and the bare LeRobot policy is
+constructed on the meta device and handed FuSe's core (`build_shared_base`). Train steps there only with
+`--base-train`, and then with the PaliGemma trunk frozen for both (`train_vlm=false`,
+`train_expert_only=true`: AdamW over 3B parameters does not fit in 24 GiB); memory is the process's peak
+resident size around each step (`--no-memory` is implied).
+
 `--input-checks` times FuSe's preprocessor + select_action on a raw observation with and without its
 input checks (`lerobot_fuse.policy.input_checks`) instead.
 
@@ -118,7 +127,9 @@ def build(
     return policy.to(device), pre
 
 
-def _build_fuse(backbone: Path, backbone_type: str, encoders: str, device: str, mode: str, inputs, outputs):
+def _build_fuse(
+    backbone: Path, backbone_type: str, encoders: str, device: str, mode: str, inputs, outputs, **fields
+):
     from fuse_fixtures import TINY_OVERRIDES
 
     from lerobot_fuse.policy.configuration_fuse import FuseConfig
@@ -130,6 +141,7 @@ def _build_fuse(backbone: Path, backbone_type: str, encoders: str, device: str, 
     if encoders == "small":
         overrides["tactile_size"] = 32
     overrides.update(mode_overrides(mode))
+    overrides.update(fields)
     config = FuseConfig(
         backbone_type=backbone_type,
         backbone_path=str(backbone),
@@ -144,6 +156,49 @@ def _build_fuse(backbone: Path, backbone_type: str, encoders: str, device: str, 
     policy = FusePolicy(config)
     pre, _ = make_fuse_pre_post_processors(config)
     return policy.to(device), pre
+
+
+def build_shared_base(backbone: Path, backbone_type: str, encoders: str, device: str, train: bool) -> dict:
+    """FuSe at the published pi0/pi05 size and the bare LeRobot policy sharing one core (one copy of weights).
+
+    Returns {"bare": (policy, preprocessor), "fuse": (policy, preprocessor)} as `build` gives them.
+    """
+    from lerobot.configs import PreTrainedConfig
+
+    from lerobot_fuse.backbones import backbone_spec
+
+    base = PreTrainedConfig.from_pretrained(backbone)
+    inputs, outputs = _features(image_side(base))
+    torch.manual_seed(0)
+    # LeRobot builds the model in float32 and then casts it (13 GB at this size before the cast): with
+    # bfloat16 as the default dtype its parameters are created in bfloat16 directly.
+    default_dtype = torch.get_default_dtype()
+    torch.set_default_dtype(torch.bfloat16)
+    try:
+        extra = {"train_vlm": False} if train else {}
+        fuse, pre = _build_fuse(
+            backbone, backbone_type, encoders, device, "default", inputs, outputs, **extra
+        )
+    finally:
+        torch.set_default_dtype(default_dtype)
+    # What LeRobot keeps in float32 (its cast touches only the PaliGemma + expert trunk, which keeps SigLIP
+    # and the norms in float32 itself): the core's action and state projections, and FuSe's own modules.
+    for name, child in fuse.model.backbone.core.named_children():
+        if name != "paligemma_with_expert":
+            child.float()
+    for name, child in fuse.model.named_children():
+        if name != "backbone":
+            child.float()
+    base.input_features = {k: v for k, v in inputs.items() if "tactile" not in k and "audio" not in k}
+    base.output_features = outputs
+    base.chunk_size = base.n_action_steps = 4
+    base.train_expert_only = train  # FuSe's core was built with the same setting
+    base.device = "meta"  # the shell only: its own core is never materialised
+    with torch.device("meta"):
+        bare = backbone_spec(backbone_type).adapter_class().policy_class(base)
+    bare.model = fuse.model.backbone.core
+    bare.config.device = device
+    return {"bare": (bare, pre), "fuse": (fuse, pre)}
 
 
 def make_batch(batch_size: int, image_side: int) -> dict:
@@ -276,16 +331,28 @@ def run(
     modes: list[str],
     memory: bool = True,
     backbone_type: str = "smolvla",
+    base_train: bool = False,
 ) -> list[str]:
     from lerobot_fuse.backbones.tiny_backbone import make_tiny_backbone
 
+    shared = size == "base" and backbone_type != "smolvla"
     backbone = workdir / f"{backbone_type}_{size}"
     if not (backbone / "config.json").exists():
         make_tiny_backbone(backbone, size=size, backbone=backbone_type)
-    policies = {
-        kind: build(kind, backbone, encoders, device, backbone_type=backbone_type)
-        for kind in ("bare", "fuse")
-    }
+    if shared:
+        from lerobot.configs import PreTrainedConfig
+
+        config = PreTrainedConfig.from_pretrained(backbone)
+        if config.dtype != "bfloat16":
+            config.dtype = "bfloat16"
+            config.save_pretrained(backbone)
+        policies = build_shared_base(backbone, backbone_type, encoders, device, base_train)
+    else:
+        policies = {
+            kind: build(kind, backbone, encoders, device, backbone_type=backbone_type)
+            for kind in ("bare", "fuse")
+        }
+    train = base_train or not shared
     raw = make_batch(batch_size, image_side(policies["bare"][0].config))
     # One preprocessed batch for both (the bare policy ignores FuSe's keys).
     batch = policies["fuse"][1]({**raw})
@@ -295,6 +362,8 @@ def run(
         kind: torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=1e-4)
         for kind, (policy, _) in policies.items()
     }
+    if shared:  # one optimizer over FuSe's parameters (the shared core's included): one copy of its state
+        optimizers["bare"] = optimizers["fuse"]
     fuse_config = policies["fuse"][0].config
     defaults = {name: getattr(fuse_config, name) for name in mode_overrides("masked:7")}
     # Every measured variant: SmolVLA, then each FuSe mode (one model, its mode's fields set per step).
@@ -303,21 +372,27 @@ def run(
     ]
     measures = ("train", "act", "train_cpu", "act_cpu")
     times = {(name, what): [] for name, _, _ in variants for what in measures}
+    rss: dict[str, float] = {}
     for rep in range(reps + 1):  # the first repetition warms up and is dropped
         # Alternate the order, so no variant always inherits another's allocator state.
         for name, kind, fields in variants if rep % 2 else variants[::-1]:
             policy = policies[kind][0]
             for field_name, value in fields.items():
                 setattr(policy.config, field_name, value)
-            step = train_step_time(policy, batches[kind], optimizers[kind], device)
-            act = act_time(policy, observations[kind], device)
+            with _RssSampler() as sampler:
+                before = sampler.peak
+                step = train_step_time(policy, batches[kind], optimizers[kind], device) if train else None
+                act = act_time(policy, observations[kind], device)
+            if shared:  # in-process: the policies share their weights, so no child builds its own
+                rss[name] = max(rss.get(name, 0.0), (sampler.peak - before) / 2**20)
             if rep:
-                for what, (wall, cpu) in (("train", step), ("act", act)):
-                    times[(name, what)].append(wall)
-                    times[(name, f"{what}_cpu")].append(cpu)
+                for what, measured in (("train", step), ("act", act)):
+                    if measured is not None:
+                        times[(name, what)].append(measured[0])
+                        times[(name, f"{what}_cpu")].append(measured[1])
     names = [name for name, _, _ in variants]
     peaks = {}
-    if memory:
+    if memory and not shared:
         peaks["bare"] = peak_memory_mb(
             "bare", backbone, encoders, device, batch_size, "default", backbone_type
         )
@@ -342,9 +417,24 @@ def run(
     if device == "cpu":  # on a shared CPU the process's own CPU time is the steadier figure
         units += [("train_cpu", "train step, CPU time (s)"), ("act_cpu", "select_action, CPU time (s)")]
     for what, unit in units:
-        rows.append(row(unit, {name: statistics.median(times[(name, what)]) for name in names}, 4))
-    if memory:
+        if times[(names[0], what)]:
+            rows.append(row(unit, {name: statistics.median(times[(name, what)]) for name in names}, 4))
+    if memory and not shared:
         rows.append(row("peak memory of a train step (MiB)", peaks, 0))
+    if shared:
+        import resource
+
+        steps = "train step + select_action" if train else "select_action"
+        rows.append(row(f"peak RSS above the weights, {steps} (MiB)", rss, 0))
+        peak_gib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+        rows.append(
+            f"| {backbone_type} {size} | {encoders} | process peak RSS (GiB) | {peak_gib:.1f} (both) |"
+        )
+        trainable = {
+            kind: sum(p.numel() for p in policy.parameters() if p.requires_grad) / 1e6
+            for kind, (policy, _) in policies.items()
+        }
+        rows.append(row("trainable parameters (M)", {name: trainable[kind] for name, kind, _ in variants}, 2))
     rows.append(
         row("parameters (M)", {name: params[kind] for name, kind, _ in variants}, 2),
     )
@@ -419,6 +509,11 @@ def main() -> None:
         help="FuSe modes side by side: default, faithful, masked or LAYOUT:K (e.g. packed:3)",
     )
     parser.add_argument("--no-memory", action="store_true", help="skip the peak-memory child processes")
+    parser.add_argument(
+        "--base-train",
+        action="store_true",
+        help="pi0/pi05 at --sizes base: also time a train step (PaliGemma trunk frozen for both)",
+    )
     args = parser.parse_args()
     for mode in args.fuse_modes:
         mode_overrides(mode)  # fail early on a malformed entry
@@ -446,6 +541,7 @@ def main() -> None:
                 args.fuse_modes,
                 memory=not args.no_memory,
                 backbone_type=backbone_type,
+                base_train=args.base_train,
             )
         for row in rows:
             print(row, flush=True)

@@ -348,7 +348,9 @@ class PaliGemmaBackbone(Backbone):
         return {}
 
     def text_features(self, tokens: Tensor) -> Tensor:
-        return self.trunk.embed_language_tokens(tokens)
+        # FuSe's heads are float32; a bfloat16 trunk (`dtype="bfloat16"`) embeds in bfloat16, and the
+        # round trip back into the trunk is exact.
+        return self.trunk.embed_language_tokens(tokens).to(torch.float32)
 
     # --- trunk ---------------------------------------------------------------------------------------
     def _trunk_dtype(self) -> torch.dtype:
