@@ -342,6 +342,9 @@ def run(
     if shared:
         from lerobot.configs import PreTrainedConfig
 
+        from lerobot_fuse.backbones import backbone_spec
+
+        backbone_spec(backbone_type).adapter_class()  # imports (registers) LeRobot's config class
         config = PreTrainedConfig.from_pretrained(backbone)
         if config.dtype != "bfloat16":
             config.dtype = "bfloat16"
