@@ -20,6 +20,7 @@ import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import ClassVar
 
 import torch
@@ -38,7 +39,6 @@ from lerobot_fuse.attention import (
     Role,
     TokenGroup,
     concat_groups,
-    packed_prefixes,
     position_ids,
     prefix_attention,
     with_action_suffix,
@@ -289,6 +289,24 @@ class PaliGemmaBackbone(Backbone):
             setattr(config, key, value)
         return cls.policy_class.from_pretrained(checkpoint_dir, config=config)
 
+    def checkpoint_state_dict(self) -> dict[str, Tensor]:
+        """The checkpoint's tensors as LeRobot's `PI0Policy`/`PI05Policy.from_pretrained` remaps them.
+
+        LeRobot's own `_fix_pytorch_state_dict_keys` (openpi's PyTorch names: pi0's ``time_mlp_*`` as
+        ``action_time_mlp_*`` and the reverse for pi05, expert norms dropped where adaRMS replaces them,
+        PaliGemma's LM head copied into its tied token embeddings), then ``model.`` prepended where
+        missing, as its `from_pretrained` does: FuSe loads what LeRobot loads, from LeRobot-format
+        checkpoints (``lerobot/pi0_base``) and openpi PyTorch ones alike.
+        """
+        state = super().checkpoint_state_dict()
+        # The method reads only `self.model` (the core) of the policy it belongs to.
+        fixed = self.policy_class._fix_pytorch_state_dict_keys(  # noqa: SLF001
+            SimpleNamespace(model=self.core), state, self.policy_config
+        )
+        return {
+            key if key.startswith(self.checkpoint_prefix) else f"model.{key}": v for key, v in fixed.items()
+        }
+
     # --- observation -------------------------------------------------------------------------------
     def camera_groups(self, batch: dict[str, Tensor]) -> list[TokenGroup]:
         height, width = self.policy_config.image_resolution
@@ -330,13 +348,15 @@ class PaliGemmaBackbone(Backbone):
         return {}
 
     def text_features(self, tokens: Tensor) -> Tensor:
-        return self.trunk.embed_language_tokens(tokens)
+        # FuSe's heads are float32; a bfloat16 trunk (`dtype="bfloat16"`) embeds in bfloat16, and the
+        # round trip back into the trunk is exact.
+        return self.trunk.embed_language_tokens(tokens).to(torch.float32)
 
     # --- trunk ---------------------------------------------------------------------------------------
     def _trunk_dtype(self) -> torch.dtype:
         return self.trunk.paligemma.model.language_model.layers[0].self_attn.q_proj.weight.dtype
 
-    def _run_prefix(self, embeddings: Tensor, attention: Tensor, positions: Tensor) -> Tensor:
+    def run_prefix(self, embeddings: Tensor, attention: Tensor, positions: Tensor) -> Tensor:
         (outputs, _), _ = self.trunk.forward(
             attention_mask=prepare_attention_masks_4d(attention),
             position_ids=positions,
@@ -346,17 +366,6 @@ class PaliGemmaBackbone(Backbone):
         )
         return outputs.to(torch.float32)
 
-    def encode(self, groups: list[TokenGroup]) -> Tensor:
-        embeddings, visible, roles = concat_groups(groups)
-        return self._run_prefix(embeddings, prefix_attention(visible, roles), position_ids(visible))
-
-    def encode_segments(self, segments: list[list[TokenGroup]]) -> list[Tensor]:
-        parts = [concat_groups(groups) for groups in segments]
-        attention, positions = packed_prefixes([(visible, roles) for _, visible, roles in parts])
-        outputs = self._run_prefix(torch.cat([e for e, _, _ in parts], dim=1), attention, positions)
-        return list(outputs.split([e.shape[1] for e, _, _ in parts], dim=1))
-
-    # --- actions -------------------------------------------------------------------------------------
     def embed_suffix(self, observation: Observation, noisy_actions: Tensor, time: Tensor):
         """LeRobot's `embed_suffix` of the backbone: (tokens, visibility, block starts, adaRMS condition)."""
         raise NotImplementedError
