@@ -540,3 +540,34 @@ def test_wrist_pixel_of_an_object_shows_its_colour_and_moves_with_the_gripper():
     # The gripper straight above a point sees it at the image centre.
     point = env.position[:2].copy()
     np.testing.assert_allclose(env.cameras.wrist_pixel(point, env.position, 0.7), [32, 32], atol=1e-3)
+
+
+def test_record_perturbation_pushes_long_moves_and_keeps_the_experts_action(tmp_path):
+    import pandas as pd
+
+    from lerobot_fuse.sim.recorder import PERTURBED_MOVE, record_dataset
+
+    def moves(root):
+        """Per frame: recorded translation, and the translation the gripper actually made."""
+        data = pd.concat(pd.read_parquet(f) for f in sorted((root / "data").rglob("*.parquet")))
+        recorded, made = [], []
+        for _, episode in data.groupby("episode_index"):
+            state = np.stack(episode["observation.state"].to_numpy())[:, :3]
+            action = np.stack(episode["action"].to_numpy())[:, :3]
+            recorded.append(action[:-1])
+            made.append(np.diff(state, axis=0))
+        return np.concatenate(recorded), np.concatenate(made)
+
+    kwargs = dict(vision_only=True, progress=False, camera_height=32, camera_width=32, seed=3)
+    record_dataset("tabletop", 2, tmp_path / "plain", **kwargs)
+    record_dataset("tabletop", 2, tmp_path / "pushed", perturbation=0.02, **kwargs)
+    recorded, made = moves(tmp_path / "plain")
+    np.testing.assert_allclose(made, np.clip(recorded, -0.05, 0.05), atol=1e-5)
+    recorded, made = moves(tmp_path / "pushed")
+    off = np.abs(made - np.clip(recorded, -0.05, 0.05)).max(axis=1) > 1e-3
+    long_move = np.linalg.norm(recorded, axis=1) > PERTURBED_MOVE
+    # The labels are not what was executed (a label holding the push would match the motion), and only
+    # long moves were pushed, most of them.
+    assert off.any() and not (off & ~long_move).any() and off[long_move].mean() > 0.5
+    with pytest.raises(ValueError, match="'perturbation' must be >= 0"):
+        record_dataset("tabletop", 1, tmp_path / "bad", perturbation=-1.0, **kwargs)

@@ -55,6 +55,7 @@ def _record(args: argparse.Namespace) -> int:
         seed=args.seed,
         keep_failures=args.keep_failures,
         vcodec=args.vcodec,
+        perturbation=args.perturbation,
         **_env_kwargs(args),
     )
     print(
@@ -90,6 +91,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     record.add_argument("--keep-failures", action="store_true", help="keep episodes the expert failed")
     record.add_argument(
         "--vcodec", default="h264", help="camera video codec (default h264; LeRobot's: libsvtav1)"
+    )
+    record.add_argument(
+        "--perturbation",
+        type=float,
+        default=0.0,
+        help="std (m) of random pushes to the executed long moves; the expert's own action is recorded, so "
+        "the data show recoveries (default 0)",
     )
     record.set_defaults(func=_record)
 

@@ -31,6 +31,7 @@ STATE_NAMES = ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]
 ACTION_NAMES = ["delta_x", "delta_y", "delta_z", "delta_roll", "delta_pitch", "delta_yaw", "gripper"]
 IMAGE_NAMES = ["height", "width", "channel"]
 LAYOUTS = ("sensor_files", "rows")
+PERTURBED_MOVE = 0.02  # metres: only moves longer than this (transit, not the final approach) are pushed
 
 
 @dataclass
@@ -129,6 +130,7 @@ def record_dataset(
     vcodec: str = "h264",
     progress: bool = True,
     layout: str = "sensor_files",
+    perturbation: float = 0.0,
     **env_kwargs,
 ) -> RecordingSummary:
     """Records `episodes` expert episodes of `task` into a new LeRobotDataset at `root`.
@@ -145,6 +147,10 @@ def record_dataset(
         progress: Show a tqdm progress bar.
         layout: "sensor_files" (tactile and audio in per-episode files, the fast default) or "rows"
             (every key a parquet column, the layout of earlier versions).
+        perturbation: Standard deviation (metres) of a random push added to the *executed* translation
+            of the expert's long moves (over `PERTURBED_MOVE` m); the recorded action stays the expert's
+            own. So the data show how the expert gets back on course from states off its path, which a
+            policy that drifts needs (DART, Laskey et al. 2017); 0 records the plain expert.
         **env_kwargs: Further `FuseSimEnv` arguments (resolutions, sample rate, objects, ...).
 
     Returns:
@@ -158,6 +164,8 @@ def record_dataset(
         raise ValueError(f"record_dataset: 'layout' must be one of {LAYOUTS}, found {layout!r}")
     if episodes < 1:
         raise ValueError(f"record_dataset: 'episodes' must be at least 1, found {episodes}")
+    if not perturbation >= 0:
+        raise ValueError(f"record_dataset: 'perturbation' must be >= 0 metres, found {perturbation}")
     root = Path(root)
     if root.exists() and any(root.iterdir()):
         raise FileExistsError(f"record_dataset: output directory {root} exists and is not empty")
@@ -203,6 +211,7 @@ def record_dataset(
             attempt += 1
             observation, _ = env.reset(seed=episode_seed)
             expert.reset(env, seed=episode_seed)
+            pushes = np.random.default_rng([episode_seed, 1])
             simple = env.task
             buffer = []
             terminated = truncated = False
@@ -210,7 +219,11 @@ def record_dataset(
             while not (terminated or truncated):
                 action = expert.act(observation)
                 buffer.append(observation_to_frame(observation, action, simple, vision_only))
-                observation, _, terminated, truncated, info = env.step(action)
+                executed = action
+                if perturbation > 0 and np.linalg.norm(action[:3]) > PERTURBED_MOVE:
+                    executed = action.copy()
+                    executed[:3] += pushes.normal(0.0, perturbation, 3).astype(np.float32)
+                observation, _, terminated, truncated, info = env.step(executed)
             if not info.get("is_success") and not keep_failures:
                 failed += 1
                 continue
