@@ -37,3 +37,14 @@ def test_probe_is_deterministic_and_swapping_the_state_changes_the_loss(
     assert first == second
     assert set(first) == {"recorded", "task", "cameras", "state", "tactile", "audio"}
     assert abs(first["state"] - first["recorded"]) > 1e-4
+    # One camera alone: with a single camera, swapping it is swapping all cameras, to the last digit (it
+    # was not while the processor's instruction draw went on between the losses).
+    alone = probe_inputs(
+        checkpoint,
+        dataset_root,
+        "local/fuse_tiny",
+        num_frames=8,
+        seed=1,
+        groups=("cameras", "camera:primary"),
+    )
+    assert alone["camera:primary"] == alone["cameras"] != alone["recorded"]

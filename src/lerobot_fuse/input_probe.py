@@ -25,6 +25,7 @@ GROUP_PREFIXES: dict[str, tuple[str, ...]] = {
     "tactile": ("observation.tactile.",),
     "audio": ("observation.audio.",),
 }
+CAMERA_PREFIX = "observation.images."
 
 
 def _seed_all(seed: int) -> None:
@@ -34,6 +35,11 @@ def _seed_all(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
+
+
+def _private_generators(objects: list) -> list[random.Random]:
+    """The `random.Random` instances held as attributes of `objects` (processor steps, modules)."""
+    return [value for obj in objects for value in vars(obj).values() if isinstance(value, random.Random)]
 
 
 def swap_group(batch: dict, prefixes: tuple[str, ...], permutation: list[int]) -> dict:
@@ -86,7 +92,8 @@ def probe_inputs(
         num_frames: Frames in the batch, drawn uniformly without replacement.
         seed: Seed of the frame draw, the derangement and everything random in the loss.
         device: Torch device.
-        groups: Input groups to swap (keys of `GROUP_PREFIXES`); None: every group the batch has.
+        groups: Input groups to swap (keys of `GROUP_PREFIXES`, or "camera:<name>" for one camera);
+            None: every group the batch has and, with several cameras, each camera alone.
 
     Returns:
         {"recorded": loss, "<group>": loss with that group swapped, ...}.
@@ -110,15 +117,31 @@ def probe_inputs(
     raw = torch.utils.data.default_collate(items)
     permutation = derangement(len(indices), [int(i["episode_index"]) for i in items], seed)
 
+    # Private generators (the processor's instruction draw, FuSe's combination draw) advance with every
+    # call; each loss starts them from the same state, so the swapped input is the only difference.
+    generators = _private_generators([*preprocessor.steps, *policy.modules()])
+    states = [generator.getstate() for generator in generators]
+
     def loss_of(batch: dict) -> float:
         _seed_all(seed)
+        for generator, state in zip(generators, states, strict=True):
+            generator.setstate(state)
         with torch.no_grad():
             loss, _ = policy.forward(preprocessor(dict(batch)))
         return float(loss)
 
     results = {"recorded": loss_of(raw)}
-    for name in groups or tuple(GROUP_PREFIXES):
-        prefixes = GROUP_PREFIXES[name]
+    names = list(groups or GROUP_PREFIXES)
+    cameras = [
+        k.removeprefix(CAMERA_PREFIX) for k in raw if k.startswith(CAMERA_PREFIX) and "_is_pad" not in k
+    ]
+    if groups is None and len(cameras) > 1:
+        # Which camera the policy leans on (a wrist camera for the final approach, say).
+        names += [f"camera:{camera}" for camera in cameras]
+    for name in names:
+        prefixes = (
+            (CAMERA_PREFIX + name[len("camera:") :],) if name.startswith("camera:") else GROUP_PREFIXES[name]
+        )
         if groups is None and not any(k.startswith(prefixes) for k in raw):
             continue
         results[name] = loss_of(swap_group(raw, prefixes, permutation))
@@ -127,7 +150,7 @@ def probe_inputs(
 
 def _run(args: argparse.Namespace) -> int:
     groups = tuple(g for g in args.groups.split(",") if g) if args.groups else None
-    unknown = set(groups or ()) - set(GROUP_PREFIXES)
+    unknown = {g for g in groups or () if g not in GROUP_PREFIXES and not g.startswith("camera:")}
     if unknown:
         raise SystemExit(f"--groups: expected names from {sorted(GROUP_PREFIXES)}, found {sorted(unknown)}")
     results = probe_inputs(
@@ -152,7 +175,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--repo-id", required=True)
     parser.add_argument("--frames", type=int, default=64, help="frames in the probe batch (default 64)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--groups", default="", help=f"comma-separated subset of {','.join(GROUP_PREFIXES)}")
+    parser.add_argument(
+        "--groups", default="", help=f"comma-separated subset of {','.join(GROUP_PREFIXES)}, or camera:<name>"
+    )
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--json", default="", help="also write the results to this JSON file")
     parser.set_defaults(func=_run)
