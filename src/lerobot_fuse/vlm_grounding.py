@@ -13,10 +13,12 @@ rendered by `fuse_sim` (tabletop and button scenes of every object split: the VL
 model that has seen the whole world, the robot data does not). For a scene's camera images and a
 command that picks out one object or button by name or colour, the VLM must make the target findable
 and its position readable *where the action expert reads*: SmolVLA's expert cross-attends to each VLM
-layer's keys and values, so `ExpertReadHead` reads the last layer's cached keys and values of the
-third-person camera with one fixed query per key/value head. A cross-entropy asks that the query
-point at the target's token, a regression that the values it pools give the target's pixel position,
-and a dense regression that every token's value give its own cell's position. It runs through
+layer's keys and values, so one `ExpertReadHead` per camera reads the last layer's cached keys and
+values of that camera's tokens with one fixed query per key/value head. A cross-entropy asks that the
+query point at the target's token, a regression that the values it pools give the target's pixel
+position in that camera's image, and a dense regression that every token's value give its own cell's
+position. Half the grounding scenes put the gripper low over the target, so the wrist camera learns it
+too (where it is in view). It runs through
 SmolVLA's own prefix embedding and VLM forward; afterwards the head is dropped and the VLM's weights
 are saved with `save_pretrained` into the backbone's `vlm/` folder, from where SmolVLA loads them
 (`load_vlm_weights=true`), and the SmolVLA checkpoint at the backbone's top level is rewritten with
@@ -26,7 +28,9 @@ Measured (docs/reproduce.md, "Learnability"): heads that only asked the VLM to m
 per-token score on the last layer's input, 84% pointing) left a frozen-VLM SmolVLA at 16% success on
 new tabletop scenes after 2000 steps; a probe on that VLM showed why: a fixed query over the last
 layer's keys found the target (83%), but the position read from the pooled values was off by 13.6
-pixels of 64, no better than a guess. With the position losses, 40% at the same budget.
+pixels of 64, no better than a guess. With the position losses, 40% at the same budget; grounding
+the wrist camera too, 54% (an input probe shows the policy leans on the wrist camera: swapping it
+between frames costs 0.59 of loss, swapping the third-person camera 0.02).
 """
 
 from __future__ import annotations
@@ -125,7 +129,7 @@ class ExpertReadHead(nn.Module):
 
     The expert's cross-attention layers read each VLM layer's keys and values (after RoPE, as the
     prefix cache stores them) through its own projections. This head reads the last VLM layer's keys
-    and values of the third-person camera tokens in the same way: a learned query per key/value head
+    and values of one camera's tokens in the same way: a learned query per key/value head
     scores every image token (pointing: a cross-entropy asks for the target's token), and the values
     pooled by those scores must give the target's pixel position (regression). The VLM therefore
     learns to make the target findable by a fixed query *and* its position readable from what the
