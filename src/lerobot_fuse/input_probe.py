@@ -1,4 +1,4 @@
-"""`lerobot-fuse input-probe`: which inputs does a trained policy use? Swap one between frames, watch the loss.
+"""`lerobot-fuse input-probe`: which inputs does a policy use? Swap one between frames, watch the loss.
 
 For a batch of data set frames, the training loss is computed once as recorded and once per input group
 with that group's values given to each frame from another frame (a derangement of the batch), with the
