@@ -14,7 +14,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 def main(source: str, target: str) -> None:
     data = json.loads(open(source).read())
-    figure, (success_axis, gap_axis) = plt.subplots(1, 2, figsize=(11, 5.6))
+    figure, (success_axis, gap_axis) = plt.subplots(1, 2, figsize=(11, 6.4))
     colours = plt.get_cmap("tab20").colors
     for index, run in enumerate(data["runs"]):
         # One colour per run in both panels (runs without a probed gap would shift a shared cycle).
@@ -31,7 +31,7 @@ def main(source: str, target: str) -> None:
     gap_axis.set_title("grounding: loss gap, instructions swapped", fontsize=10)
     handles, labels = success_axis.get_legend_handles_labels()
     figure.legend(handles, labels, loc="lower center", ncol=2, fontsize=7.5)
-    figure.tight_layout(rect=(0, 0.22, 1, 1))
+    figure.tight_layout(rect=(0, 0.27, 1, 1))
     figure.savefig(target, dpi=110)
 
 
