@@ -28,9 +28,10 @@ Measured (docs/reproduce.md, "Learnability"): heads that only asked the VLM to m
 per-token score on the last layer's input, 84% pointing) left a frozen-VLM SmolVLA at 16% success on
 new tabletop scenes after 2000 steps; a probe on that VLM showed why: a fixed query over the last
 layer's keys found the target (83%), but the position read from the pooled values was off by 13.6
-pixels of 64, no better than a guess. With the position losses, 40% at the same budget; grounding
-the wrist camera too, 54% (an input probe shows the policy leans on the wrist camera: swapping it
-between frames costs 0.59 of loss, swapping the third-person camera 0.02).
+pixels of 64, no better than a guess. With the position losses, 28-40% over two training seeds at
+the same budget; grounding the wrist camera too, 32-54% over three (an input probe shows the policy
+leans on the wrist camera: swapping it between frames costs 0.59 of loss, the third-person camera
+0.02).
 """
 
 from __future__ import annotations
