@@ -43,6 +43,8 @@ def test_grounding_examples_name_a_visible_target_and_its_position():
     # Targets lie on the table, in half-widths; the scenes differ.
     assert np.all(np.abs(examples["target"]) <= 1.0)
     assert len({tuple(t) for t in examples["target"].round(3)}) == 12
+    # The third-person camera sees the whole table, so every target is in its view.
+    assert examples["target_visible.primary"].all()
     assert TABLE_HALF == 0.25
 
 
@@ -50,8 +52,8 @@ def test_grounding_examples_show_the_target_up_close_to_the_wrist_camera():
     from lerobot_fuse.sim.rendering import TABLE_RGB, TRAY_RGB
 
     examples = grounding_examples(np.random.default_rng(1), 40)
-    visible = examples["wrist_target_visible"]
-    pixels = examples["wrist_target_pixel"]
+    visible = examples["target_visible.wrist"]
+    pixels = examples["target_pixel.wrist"]
     assert visible.dtype == bool and np.array_equal(visible, np.all((pixels >= 0) & (pixels < 64), axis=1))
     # About half the examples approach the target (APPROACH_SHARE); from home it is mostly out of view.
     assert 0.3 * 40 <= visible.sum() <= 0.9 * 40

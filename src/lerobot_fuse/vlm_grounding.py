@@ -64,9 +64,9 @@ def grounding_examples(rng: np.random.Generator, count: int, camera_size: int = 
 
     Returns:
         {"observation.images.<camera>": uint8 (count, H, W, 3), "task": list of str, "target": float32
-        (count, 2) in table half-widths, "target_pixel": float32 (count, 2) column and row of the
-        target's centre in the third-person image, "wrist_target_pixel": the same in the wrist image
-        (may lie outside it), "wrist_target_visible": bool (count,) whether it lies inside}.
+        (count, 2) in table half-widths, "target_pixel.<camera>": float32 (count, 2) column and row
+        of the target's centre in that camera's image (may lie outside it), "target_visible.<camera>":
+        bool (count,) whether it lies inside}.
     """
     from lerobot_fuse.language import COMMAND_ORDER
     from lerobot_fuse.sim.env import FuseSimEnv
@@ -79,8 +79,8 @@ def grounding_examples(rng: np.random.Generator, count: int, camera_size: int = 
     }
     visual = COMMAND_ORDER.index("visual")
     images = {camera: [] for camera in CAMERAS}
-    tasks, targets, pixels = [], [], []
-    wrist_pixels, wrist_visible = [], []
+    tasks, targets = [], []
+    pixels = {camera: [] for camera in CAMERAS}
     for _ in range(count):
         env = envs[GROUNDING_TASKS[int(rng.integers(len(GROUNDING_TASKS)))]]
         observation, _ = env.reset(seed=int(rng.integers(2**31)))
@@ -101,16 +101,17 @@ def grounding_examples(rng: np.random.Generator, count: int, camera_size: int = 
             images[camera].append(observation["pixels"][camera])
         tasks.append(command)
         targets.append(target[:2] / TABLE_HALF)
-        pixels.append(env.cameras.world_to_pixel(target[:2], camera_size, camera_size, float(target[2])))
-        wrist = env.cameras.wrist_pixel(target[:2], env.position, float(env.rpy[2]))
-        wrist_pixels.append(wrist)
-        wrist_visible.append(bool(np.all((wrist >= 0) & (wrist < camera_size))))
+        pixels["primary"].append(
+            env.cameras.world_to_pixel(target[:2], camera_size, camera_size, float(target[2]))
+        )
+        pixels["wrist"].append(env.cameras.wrist_pixel(target[:2], env.position, float(env.rpy[2])))
     batch = {f"observation.images.{camera}": np.stack(images[camera]) for camera in CAMERAS}
     batch["task"] = tasks
     batch["target"] = np.stack(targets).astype(np.float32)
-    batch["target_pixel"] = np.stack(pixels).astype(np.float32)
-    batch["wrist_target_pixel"] = np.stack(wrist_pixels).astype(np.float32)
-    batch["wrist_target_visible"] = np.array(wrist_visible)
+    for camera in CAMERAS:
+        pixel = np.stack(pixels[camera]).astype(np.float32)
+        batch[f"target_pixel.{camera}"] = pixel
+        batch[f"target_visible.{camera}"] = np.all((pixel >= 0) & (pixel < camera_size), axis=1)
     return batch
 
 
@@ -219,8 +220,9 @@ def _to_policy_batch(examples: dict, tokenizer, state_dim: int, max_length: int)
     )
     batch["tokens"] = encoded["input_ids"]
     batch["token_mask"] = encoded["attention_mask"].bool()
-    for key in ("target_pixel", "wrist_target_pixel", "wrist_target_visible"):
-        batch[key] = torch.from_numpy(examples[key])
+    for key, value in examples.items():
+        if key.startswith(("target_pixel.", "target_visible.")):
+            batch[key] = torch.from_numpy(value)
     return batch
 
 
@@ -320,12 +322,7 @@ def pretrain_grounding(
         for i, camera in enumerate(cameras):
             tokens = slice(i * per_camera, (i + 1) * per_camera)
             camera_keys, camera_values = keys[:, :, tokens], values[:, :, tokens]
-            pixel = batch["wrist_target_pixel" if camera == "wrist" else "target_pixel"]
-            visible = (
-                batch["wrist_target_visible"]
-                if camera == "wrist"
-                else torch.ones(len(keys), dtype=torch.bool)
-            )
+            pixel, visible = batch[f"target_pixel.{camera}"], batch[f"target_visible.{camera}"]
             scores, position = heads[camera](camera_keys, camera_values)
             # Dense supervision that values carry where their token is: the centre of every token's cell.
             own_error = nn.functional.mse_loss(
