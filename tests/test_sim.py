@@ -571,3 +571,31 @@ def test_record_perturbation_pushes_long_moves_and_keeps_the_experts_action(tmp_
     assert off.any() and not (off & ~long_move).any() and off[long_move].mean() > 0.5
     with pytest.raises(ValueError, match="'perturbation' must be >= 0"):
         record_dataset("tabletop", 1, tmp_path / "bad", perturbation=-1.0, **kwargs)
+
+
+def test_start_spread_widens_the_start_box_and_keeps_the_default_stream():
+    from lerobot_fuse.sim.env import HOME
+
+    default = FuseSimEnv(task="tabletop", sensors="vision")
+    same = FuseSimEnv(task="tabletop", sensors="vision", start_spread=0.02)
+    wide = FuseSimEnv(task="tabletop", sensors="vision", start_spread=(0.15, 0.1, 0.0))
+    starts = []
+    for seed in range(60):
+        default.reset(seed=seed)
+        same.reset(seed=seed)
+        wide.reset(seed=seed)
+        np.testing.assert_array_equal(default.position, same.position)
+        assert np.all(np.abs(default.position - HOME) <= 0.02 + 1e-6)
+        # The scene does not depend on where the gripper starts.
+        assert [o.position.tolist() for o in wide.scene.objects] == [
+            o.position.tolist() for o in default.scene.objects
+        ]
+        starts.append(wide.position - HOME)
+    offsets = np.abs(np.array(starts))
+    assert offsets[:, 0].max() > 0.1 and offsets[:, 0].max() <= 0.15 + 1e-6
+    assert offsets[:, 1].max() > 0.06 and offsets[:, 1].max() <= 0.1 + 1e-6
+    np.testing.assert_array_equal(offsets[:, 2], 0.0)
+    with pytest.raises(ValueError, match="start_spread"):
+        FuseSimEnv(task="tabletop", start_spread=(0.1, 0.1))
+    with pytest.raises(ValueError, match="start_spread"):
+        FuseSimEnv(task="tabletop", start_spread=-0.1)

@@ -28,6 +28,15 @@ def _add_env_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="diagnostic probe: append the target's x, y, z to the state (never for the recipes)",
     )
+    parser.add_argument(
+        "--start-spread",
+        type=float,
+        nargs="+",
+        default=None,
+        metavar="M",
+        help="half-width (m) of the box around home the gripper starts in: one value or x y z "
+        "(default 0.02; wider starts make demonstrations approach each object from many directions)",
+    )
 
 
 def _env_kwargs(args: argparse.Namespace) -> dict:
@@ -40,6 +49,7 @@ def _env_kwargs(args: argparse.Namespace) -> dict:
         "sample_rate": args.sample_rate,
         "shuffle_button_sounds": args.shuffle_button_sounds,
         "privileged_target": args.privileged_target,
+        **({"start_spread": tuple(args.start_spread)} if args.start_spread else {}),
     }
 
 

@@ -53,6 +53,7 @@ MAX_TRANSLATION = 0.05
 MAX_ROTATION = 0.3
 GRIPPER_RATE = 0.6
 HOME = np.array([0.0, -0.12, 0.15], np.float32)
+DEFAULT_START_SPREAD = 0.02
 GRASP_FORCE = 0.5  # squeeze needed to hold an object
 RELEASE_FORCE = 0.2
 SOUND_FORCE = 0.3  # squeeze that makes a sounding object sound
@@ -84,6 +85,9 @@ class FuseSimEnv(gym.Env):
         privileged_target: A diagnostic probe, never for the recipes: append the target's x, y, z to
             the state (10 values), so a policy need not find the target by perception or language.
             If a policy learns with it and not without, perception and grounding are what fail.
+        start_spread: Half-width (metres) of the uniform box around `HOME` the fingertips start in,
+            one number or one per axis (x, y, z). Wider starts make demonstrations arrive at each object
+            from many directions; evaluation keeps the default.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": FPS}
@@ -107,6 +111,7 @@ class FuseSimEnv(gym.Env):
         episode_length: int | None = None,
         render_mode: str | None = "rgb_array",
         privileged_target: bool = False,
+        start_spread: float | tuple[float, float, float] = DEFAULT_START_SPREAD,
     ) -> None:
         for key, value, choices in (
             ("task", task, TASKS),
@@ -117,6 +122,13 @@ class FuseSimEnv(gym.Env):
         ):
             if value not in choices:
                 raise ValueError(f"FuseSimEnv: '{key}' must be one of {list(choices)}, found {value!r}")
+        spread = np.asarray(start_spread, np.float64).reshape(-1)
+        if spread.size == 1:
+            spread = np.repeat(spread, 3)
+        if spread.size != 3 or not np.all(np.isfinite(spread)) or np.any(spread < 0):
+            raise ValueError(
+                f"FuseSimEnv: 'start_spread' must be one or three finite numbers >= 0, found {start_spread!r}"
+            )
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"FuseSimEnv: 'render_mode' must be 'rgb_array' or None, found {render_mode!r}")
         if sample_rate % FPS:
@@ -140,6 +152,7 @@ class FuseSimEnv(gym.Env):
         self.render_mode = render_mode
         self.sample_rate = int(sample_rate)
         self.privileged_target = bool(privileged_target)
+        self.start_spread = spread.copy()
 
         self.cameras = SceneRenderer(camera_height, camera_width)
         self.tactile = TactileRenderer(tactile_height, tactile_width) if sensors == "all" else None
@@ -211,7 +224,8 @@ class FuseSimEnv(gym.Env):
             shuffle_button_sounds=self.shuffle_button_sounds,
             compositional_variant=self.compositional_variant,
         )
-        self.position = HOME + rng.uniform(-0.02, 0.02, 3).astype(np.float32)
+        start = rng.uniform(-self.start_spread, self.start_spread, 3)
+        self.position = np.clip(HOME + start.astype(np.float32), WORKSPACE_LOW, WORKSPACE_HIGH)
         self.rpy = np.zeros(3, np.float32)
         self.opening = 1.0
         self.held: int | None = None

@@ -24,7 +24,7 @@ from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE, OBS_STR
 
 from lerobot_fuse import vocabulary
 from lerobot_fuse.sim import GYM_ID
-from lerobot_fuse.sim.env import ACTION_DIM, FPS, STATE_DIM
+from lerobot_fuse.sim.env import ACTION_DIM, DEFAULT_START_SPREAD, FPS, STATE_DIM
 
 # Env observation key -> schema key, for the keys the processor step converts.
 TACTILE_KEYS: dict[str, str] = {
@@ -111,6 +111,7 @@ class FuseSimEnvConfig(EnvConfig):
         has_mic: Whether the microphone is present.
         linger_steps: Steps an episode continues after its outcome is decided.
         privileged_target: Diagnostic probe only: the state also holds the target's position.
+        start_spread: Half-width (metres) of the box around home the fingertips start in, per axis.
     """
 
     task: str | None = "tabletop"
@@ -130,6 +131,7 @@ class FuseSimEnvConfig(EnvConfig):
     has_mic: bool = True
     linger_steps: int = 2
     privileged_target: bool = False
+    start_spread: list[float] = field(default_factory=lambda: [DEFAULT_START_SPREAD] * 3)
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
 
@@ -192,6 +194,7 @@ class FuseSimEnvConfig(EnvConfig):
             "has_mic": self.has_mic,
             "linger_steps": self.linger_steps,
             "privileged_target": self.privileged_target,
+            "start_spread": tuple(self.start_spread),
             "episode_length": self.episode_length or None,
         }
 
