@@ -6,8 +6,13 @@ and how far the target was. A policy that picks the wrong object and one that re
 imprecisely fail the same way in `lerobot-eval`'s success rate; this tells them apart. The policy's
 own sampling noise differs from `lerobot-eval`'s, so its success rate differs by run noise.
 
+With `--replan` the policy draws a new action chunk at every step, and each step's xy move is compared
+with the ideal one, clip(target - gripper, 5 cm), while the gripper is open: the median error with the
+target inside and outside the wrist camera's view shows whether the policy loses its way where only the
+third-person camera sees the target.
+
 Usage:
-    python examples/tabletop_failure_modes.py CHECKPOINT [--episodes 50] [--seed 1000] [--json OUT]
+    python examples/tabletop_failure_modes.py CHECKPOINT [--episodes 50] [--seed 1000] [--replan] [--json OUT]
 """
 
 from __future__ import annotations
@@ -20,12 +25,13 @@ import torch
 
 from lerobot_fuse.policy.loading import load_policy_and_processors
 from lerobot_fuse.recipes.evaluation import _policy_input
-from lerobot_fuse.sim.env import FuseSimEnv
+from lerobot_fuse.sim.env import MAX_TRANSLATION, FuseSimEnv
 from lerobot_fuse.sim.env_config import FuseSimEnvConfig
 
 
-def replay(checkpoint: str, episodes: int, seed: int) -> list[dict]:
-    """One record per episode: success, whether it closed, nearest object and target distance there."""
+def replay(checkpoint: str, episodes: int, seed: int, replan: bool = False) -> list[dict]:
+    """One record per episode: success, whether it closed, nearest object and target distance there, and
+    (with `replan`) the per-step move errors in metres with the target in and out of the wrist view."""
     policy, preprocessor, postprocessor = load_policy_and_processors(checkpoint)
     env = FuseSimEnv(task="tabletop", ambiguous_prob=0.0, sensors="vision")
     env_preprocessor, env_postprocessor = FuseSimEnvConfig(
@@ -38,11 +44,21 @@ def replay(checkpoint: str, episodes: int, seed: int) -> list[dict]:
         scene = env.scene
         objects = np.array([placed.position[:2] for placed in scene.objects])
         closed_at, lowest, done = None, (np.inf, None), False
+        move_errors = {"in_view": [], "out_of_view": []}
         while not done:
+            if replan:
+                policy.reset()
             batch = _policy_input(observation, env_preprocessor, preprocessor, scene.instruction)
             with torch.no_grad():
                 action = env_postprocessor({"action": postprocessor(policy.select_action(batch))})["action"]
             action = action[0].numpy().astype(np.float32)
+            if replan and env.opening > 0.5 and env.held is None:
+                offset = objects[scene.target_index] - env.position[:2]
+                ideal = np.clip(offset, -MAX_TRANSLATION, MAX_TRANSLATION)
+                # The wrist camera sees a square of half-width 4 cm + half the height (rendering.py).
+                in_view = bool(np.all(np.abs(offset) < 0.04 + 0.5 * max(float(env.position[2]), 0.0)))
+                error = float(np.linalg.norm(action[:2] - ideal))
+                move_errors["in_view" if in_view else "out_of_view"].append(error)
             observation, _, terminated, truncated, info = env.step(action)
             done = terminated or truncated
             if env.position[2] < lowest[0]:
@@ -58,6 +74,7 @@ def replay(checkpoint: str, episodes: int, seed: int) -> list[dict]:
                 "closed": closed_at is not None,
                 "nearest_is_target": int(distances.argmin()) == scene.target_index,
                 "target_distance": float(distances[scene.target_index]),
+                **({"move_errors": move_errors} if replan else {}),
             }
         )
     return records
@@ -68,9 +85,10 @@ def main() -> None:
     parser.add_argument("checkpoint", help="a policy checkpoint directory (.../pretrained_model)")
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--seed", type=int, default=1000)
+    parser.add_argument("--replan", action="store_true", help="new chunk every step; report move errors")
     parser.add_argument("--json", default=None, help="write the per-episode records here")
     args = parser.parse_args()
-    records = replay(args.checkpoint, args.episodes, args.seed)
+    records = replay(args.checkpoint, args.episodes, args.seed, args.replan)
     failures = [r for r in records if not r["success"]]
     print(f"success {len(records) - len(failures)} / {len(records)}")
     if failures:
@@ -79,6 +97,14 @@ def main() -> None:
             f"target in {sum(r['nearest_is_target'] for r in failures)}, target distance median "
             f"{np.median([r['target_distance'] for r in failures]):.3f} m"
         )
+    if args.replan:
+        for view in ("in_view", "out_of_view"):
+            errors = [e for r in records for e in r["move_errors"][view]]
+            if errors:
+                print(
+                    f"move error, target {view.replace('_', ' ')}: median {100 * np.median(errors):.1f} cm "
+                    f"over {len(errors)} steps"
+                )
     if args.json:
         with open(args.json, "w") as f:
             json.dump(records, f, indent=1)

@@ -69,13 +69,21 @@ def test_grounding_examples_show_the_target_up_close_to_the_wrist_camera():
     assert np.mean(hits) >= 0.7
 
 
-def test_grounding_pretraining_changes_the_vlm_and_smolvla_loads_it(cpu_backbone, tmp_path):
+@pytest.mark.parametrize("options", [{}, {"dot_product": True}])
+def test_grounding_pretraining_changes_the_vlm_and_smolvla_loads_it(cpu_backbone, tmp_path, options):
     import shutil
 
     directory = tmp_path / "grounded"
     shutil.copytree(cpu_backbone, directory)
     before = load_file(directory / VLM_SUBDIR / "model.safetensors")
-    result = pretrain_grounding(directory, steps=3, batch_size=4, eval_examples=8, progress=False)
+    result = pretrain_grounding(
+        directory,
+        steps=3,
+        batch_size=4,
+        eval_examples=8,
+        progress=False,
+        **options,
+    )
     after = load_file(directory / VLM_SUBDIR / "model.safetensors")
     metrics = {"accuracy_before", "accuracy_after", "pixel_error_before", "pixel_error_after"}
     assert set(result) == metrics | {f"wrist_{m}" for m in metrics} | {"seconds"}
@@ -149,6 +157,18 @@ def test_expert_read_head_position_loss_never_moves_where_it_looks():
     position.square().sum().backward()
     assert head.query.grad is None and keys.grad is None
     assert values.grad.abs().sum() > 0 and head.position.weight.grad.abs().sum() > 0
+
+
+def test_expert_read_head_dot_product_scores_grow_with_the_keys_cosine_scores_do_not():
+    from lerobot_fuse.vlm_grounding import ExpertReadHead
+
+    keys, values = torch.randn(2, 2, 16, 8), torch.randn(2, 2, 16, 8)
+    dot, cosine = ExpertReadHead(2, 8, dot_product=True), ExpertReadHead(2, 8)
+    unit_query = torch.nn.functional.normalize(dot.query, dim=-1)
+    torch.testing.assert_close(dot(keys, values)[0], torch.einsum("bhtd,hd->bht", keys, unit_query))
+    # Only loud keys sharpen a dot-product head, which is what an expert query needs from the VLM.
+    torch.testing.assert_close(dot(3 * keys, values)[0], 3 * dot(keys, values)[0])
+    torch.testing.assert_close(cosine(3 * keys, values)[0], cosine(keys, values)[0])
 
 
 @pytest.mark.parametrize("backbone_type", ["pi0", "pi05"])

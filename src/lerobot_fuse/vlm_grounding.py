@@ -142,8 +142,9 @@ class ExpertReadHead(nn.Module):
     the last layer's input (the target was marked, but nothing asked that its position be readable).
     """
 
-    def __init__(self, num_heads: int, head_dim: int) -> None:
+    def __init__(self, num_heads: int, head_dim: int, dot_product: bool = False) -> None:
         super().__init__()
+        self.dot_product = dot_product
         self.query = nn.Parameter(torch.randn(num_heads, head_dim))
         # Cosine scores times a learned sharpness: raw dot products of a fresh query start so small
         # that the softmax over 64 tokens stays flat for hundreds of steps (measured: the cross-entropy
@@ -163,10 +164,14 @@ class ExpertReadHead(nn.Module):
             keys: (B, heads, tokens, head_dim) post-RoPE keys of the image tokens.
             values: (B, heads, tokens, head_dim).
         """
-        cosine = torch.einsum(
-            "bhtd,hd->bht", nn.functional.normalize(keys, dim=-1), nn.functional.normalize(self.query, dim=-1)
-        )
-        scores = self.log_sharpness.exp() * cosine
+        query = nn.functional.normalize(self.query, dim=-1)
+        if self.dot_product:
+            # A unit query against raw keys: only keys made loud at the target make the softmax sharp, so
+            # any expert query near this direction finds the target as sharply.
+            scores = torch.einsum("bhtd,hd->bht", keys, query)
+        else:
+            cosine = torch.einsum("bhtd,hd->bht", nn.functional.normalize(keys, dim=-1), query)
+            scores = self.log_sharpness.exp() * cosine
         # Detached: the position loss shapes what the values say, never where the query looks (early
         # on, with the attention still spread, its gradient would only blur the pointing).
         pooled = torch.einsum("bht,bhtd->bhd", scores.detach().softmax(-1), values)
@@ -247,6 +252,7 @@ def pretrain_grounding(
     seed: int = 0,
     eval_examples: int = 256,
     progress: bool = True,
+    dot_product: bool = False,
 ) -> dict[str, float]:
     """Grounding-pretrains the VLM of a `make-tiny-backbone` checkpoint in place.
 
@@ -258,6 +264,8 @@ def pretrain_grounding(
         seed: Seed of the scenes and the head's initialisation.
         eval_examples: Held-out examples for the before/after error report.
         progress: Show a tqdm progress bar.
+        dot_product: Heads score raw keys against a unit query (`ExpertReadHead`) instead of cosines
+            with a learned sharpness.
 
     Returns:
         {"accuracy_before", "accuracy_after", "pixel_error_before", "pixel_error_after", the same four
@@ -294,7 +302,10 @@ def pretrain_grounding(
     # One head per camera: what is the target, and where, is asked of each camera's tokens on its own
     # (a third-person position is absolute, a wrist position is relative to the gripper).
     heads = nn.ModuleDict(
-        {camera: ExpertReadHead(text_config.num_key_value_heads, text_config.head_dim) for camera in cameras}
+        {
+            camera: ExpertReadHead(text_config.num_key_value_heads, text_config.head_dim, dot_product)
+            for camera in cameras
+        }
     )
     if config.add_image_special_tokens:
         raise ValueError("pretrain_grounding: expected SmolVLA's default add_image_special_tokens=False")
