@@ -14,11 +14,21 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 def main(source: str, target: str) -> None:
     data = json.loads(open(source).read())
-    figure, (success_axis, gap_axis) = plt.subplots(1, 2, figsize=(11, 6.4))
+    runs = data["runs"]
+    # The legend takes a row per two runs: the figure grows with it rather than covering the axes.
+    legend_height = 0.17 * ((len(runs) + 1) // 2)
+    figure, (success_axis, gap_axis) = plt.subplots(1, 2, figsize=(11, 4.7 + legend_height))
     colours = plt.get_cmap("tab20").colors
-    for index, run in enumerate(data["runs"]):
-        # One colour per run in both panels (runs without a probed gap would shift a shared cycle).
-        style = {"marker": "o", "color": colours[(2 * index) % 20 + (2 * index) // 20], "label": run["label"]}
+    markers = "osD^v"
+    for index, run in enumerate(runs):
+        # One style per run in both panels (runs without a probed gap would shift a shared cycle); past
+        # 20 runs the colours repeat with another marker and a dashed line.
+        style = {
+            "marker": markers[index // 20 % len(markers)],
+            "ls": "-" if index < 20 else "--",
+            "color": colours[(2 * index) % 20 + (2 * index) // 20 % 2],
+            "label": run["label"],
+        }
         steps = [int(s) for s in run["success"]]
         success_axis.plot(steps, list(run["success"].values()), **style)
         if run.get("task_gap"):
@@ -31,7 +41,7 @@ def main(source: str, target: str) -> None:
     gap_axis.set_title("grounding: loss gap, instructions swapped", fontsize=10)
     handles, labels = success_axis.get_legend_handles_labels()
     figure.legend(handles, labels, loc="lower center", ncol=2, fontsize=7.5)
-    figure.tight_layout(rect=(0, 0.27, 1, 1))
+    figure.tight_layout(rect=(0, (legend_height + 0.3) / (4.7 + legend_height), 1, 1))
     figure.savefig(target, dpi=110)
 
 
