@@ -26,9 +26,7 @@ from lerobot_fuse.policy.loading import load_policy_and_processors
 from lerobot_fuse.recipes.evaluation import _policy_input
 from lerobot_fuse.sim.env import FuseSimEnv
 from lerobot_fuse.sim.env_config import FuseSimEnvConfig
-from lerobot_fuse.vlm_grounding import _move_open
-
-GRID = 8  # image tokens per side of the `cpu` backbone's 64x64 camera (patch 8)
+from lerobot_fuse.vlm_grounding import _move_open, target_token
 
 
 def collect(checkpoint: str, scenes: int, black_wrist: bool) -> dict[str, np.ndarray]:
@@ -54,6 +52,10 @@ def collect(checkpoint: str, scenes: int, black_wrist: bool) -> dict[str, np.nda
     expert.eager_attention_forward, expert.forward = keep_attention, keep_cache
     env = FuseSimEnv(task="tabletop", ambiguous_prob=0.0, sensors="vision")
     env_pre, _ = FuseSimEnvConfig(task="tabletop", ambiguous_prob=0.0).get_env_processors()
+    camera_size = env.cameras.width
+    # Image tokens per camera, as the VLM embeds one camera image (they come first in the prefix).
+    tokens = expert.embed_image(torch.zeros(1, 3, camera_size, camera_size)).shape[1]
+    grid = round(tokens**0.5)
     rng = np.random.default_rng(0)
     rows: dict[str, list] = {"attention": [], "target_value": [], "mean_value": [], "target": []}
     for scene in range(scenes):
@@ -64,7 +66,7 @@ def collect(checkpoint: str, scenes: int, black_wrist: bool) -> dict[str, np.nda
         if black_wrist:
             observation["pixels"]["wrist"] = observation["pixels"]["wrist"] * 0
         target = env.target_position()
-        pixel = env.cameras.world_to_pixel(target[:2], 64, 64, float(target[2]))
+        pixel = env.cameras.world_to_pixel(target[:2], camera_size, camera_size, float(target[2]))
         returned.clear()
         policy.reset()
         with torch.no_grad():
@@ -72,12 +74,10 @@ def collect(checkpoint: str, scenes: int, black_wrist: bool) -> dict[str, np.nda
         layers = len(returned) // policy.config.num_steps
         rows["attention"].append(returned[layers - 1][0].mean(0).numpy())
         values = prefix_cache["cache"].layers[-1].values[0]  # (heads, sequence, head_dim)
-        token = int(np.clip(pixel[1] // GRID, 0, GRID - 1)) * GRID + int(
-            np.clip(pixel[0] // GRID, 0, GRID - 1)
-        )
+        token = int(target_token(torch.from_numpy(pixel).clamp(0, camera_size - 1)[None], camera_size, grid))
         rows["target_value"].append(values[:, token].flatten().numpy())
-        rows["mean_value"].append(values[:, : GRID * GRID].mean(1).flatten().numpy())
-        shadow = env.cameras.world_to_pixel(env.position[:2], 64, 64)
+        rows["mean_value"].append(values[:, :tokens].mean(1).flatten().numpy())
+        shadow = env.cameras.world_to_pixel(env.position[:2], camera_size, camera_size)
         rows["target"].append(np.concatenate([pixel, pixel - shadow]))
     return {key: np.asarray(value) for key, value in rows.items()}
 

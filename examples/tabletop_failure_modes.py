@@ -53,10 +53,12 @@ def replay(checkpoint: str, episodes: int, seed: int, replan: bool = False) -> l
                 action = env_postprocessor({"action": postprocessor(policy.select_action(batch))})["action"]
             action = action[0].numpy().astype(np.float32)
             if replan and env.opening > 0.5 and env.held is None:
-                offset = objects[scene.target_index] - env.position[:2]
-                ideal = np.clip(offset, -MAX_TRANSLATION, MAX_TRANSLATION)
-                # The wrist camera sees a square of half-width 4 cm + half the height (rendering.py).
-                in_view = bool(np.all(np.abs(offset) < 0.04 + 0.5 * max(float(env.position[2]), 0.0)))
+                target = objects[scene.target_index]
+                ideal = np.clip(target - env.position[:2], -MAX_TRANSLATION, MAX_TRANSLATION)
+                pixel = env.cameras.wrist_pixel(target, env.position, float(env.rpy[2]))
+                in_view = bool(
+                    np.all((pixel >= 0) & (pixel < observation["pixels"]["wrist"].shape[:2][::-1]))
+                )
                 error = float(np.linalg.norm(action[:2] - ideal))
                 move_errors["in_view" if in_view else "out_of_view"].append(error)
             observation, _, terminated, truncated, info = env.step(action)

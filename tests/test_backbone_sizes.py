@@ -169,6 +169,7 @@ def test_expert_read_head_dot_product_scores_grow_with_the_keys_cosine_scores_do
     # Only loud keys sharpen a dot-product head, which is what an expert query needs from the VLM.
     torch.testing.assert_close(dot(3 * keys, values)[0], 3 * dot(keys, values)[0])
     torch.testing.assert_close(cosine(3 * keys, values)[0], cosine(keys, values)[0])
+    assert dot.log_sharpness is None and "log_sharpness" not in dict(dot.named_parameters())
 
 
 @pytest.mark.parametrize("backbone_type", ["pi0", "pi05"])

@@ -149,7 +149,8 @@ class ExpertReadHead(nn.Module):
         # Cosine scores times a learned sharpness: raw dot products of a fresh query start so small
         # that the softmax over 64 tokens stays flat for hundreds of steps (measured: the cross-entropy
         # stayed near log 64 while the argmax already pointed right).
-        self.log_sharpness = nn.Parameter(torch.tensor(math.log(10.0)))
+        # (Dot-product heads have no sharpness: only the keys can make them sharp.)
+        self.log_sharpness = None if dot_product else nn.Parameter(torch.tensor(math.log(10.0)))
         self.position = nn.Linear(num_heads * head_dim, 2)
         self.token_position = nn.Linear(num_heads * head_dim, 2)
 
