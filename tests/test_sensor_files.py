@@ -69,6 +69,11 @@ def test_every_key_and_frame_equals_the_row_layout_including_episode_edges(recor
     files = LeRobotDataset(REPO, root=recorded["files"], delta_timestamps=CHUNK)
     step = FuseSensorFilesProcessorStep(root=str(recorded["files"]))
     assert len(rows) == len(files)
+    # The layout leaves the camera videos alone: the recorder must write them byte for byte the same.
+    videos = sorted(p.relative_to(recorded["rows"]) for p in recorded["rows"].rglob("*.mp4"))
+    assert videos == sorted(p.relative_to(recorded["files"]) for p in recorded["files"].rglob("*.mp4"))
+    for video in videos:
+        assert (recorded["rows"] / video).read_bytes() == (recorded["files"] / video).read_bytes(), video
     padded = 0
     for index in range(len(rows)):
         expected, item = rows[index], files[index]
@@ -76,7 +81,14 @@ def test_every_key_and_frame_equals_the_row_layout_including_episode_edges(recor
         tensor_keys = {k for k, v in expected.items() if isinstance(v, torch.Tensor)}
         assert tensor_keys == {k for k, v in item.items() if isinstance(v, torch.Tensor)}, index
         for key in tensor_keys:
-            assert torch.equal(expected[key], item[key]), (index, key)
+            if key in rows.meta.video_keys:
+                # Identical files, but LeRobot's pyav decoder once returned a slightly different first
+                # frame of episode 1 (CI, 2026-12-15; not reproduced in 1000+ decodes since), so decoded
+                # camera frames are compared to within video noise; every layout-dependent key is exact.
+                torch.testing.assert_close(item[key], expected[key], atol=0.1, rtol=0, msg=str((index, key)))
+                assert (item[key] - expected[key]).abs().mean() < 0.01, (index, key)
+            else:
+                assert torch.equal(expected[key], item[key]), (index, key)
         assert expected["task"] == item["task"]
         padded += int(item["action_is_pad"].any())
     assert padded == 2 * 3  # the last 3 frames of each episode pad the action chunk
