@@ -69,7 +69,29 @@ def test_grounding_examples_show_the_target_up_close_to_the_wrist_camera():
     assert np.mean(hits) >= 0.7
 
 
-@pytest.mark.parametrize("options", [{}, {"dot_product": True}])
+def test_grounding_batch_feeds_the_scenes_standardised_state_or_a_zero_state(cpu_backbone):
+    from transformers import AutoTokenizer
+
+    from lerobot_fuse.vlm_grounding import _to_policy_batch
+
+    examples = grounding_examples(np.random.default_rng(2), 16)
+    states = torch.from_numpy(examples["observation.state"])
+    assert states.shape == (16, 7) and len({tuple(s) for s in states.numpy().round(4)}) == 16
+    tokenizer = AutoTokenizer.from_pretrained(cpu_backbone / VLM_SUBDIR)
+    # Gripper x, y, z vary; the grounding scenes keep rotation and the open gripper fixed.
+    assert (states[:, :3].std(0) > 0.02).all() and (states[:, 3:].std(0) == 0).all()
+    stats = (states.mean(0), states.std(0).clamp_min(1e-3))
+    fed = _to_policy_batch(examples, tokenizer, 32, 48, stats)["observation.state"]
+    assert torch.allclose(fed * stats[1] + stats[0], states, atol=1e-5)
+    assert torch.allclose(fed.mean(0), torch.zeros(7), atol=1e-5)
+    assert torch.equal(
+        _to_policy_batch(examples, tokenizer, 32, 48, None)["observation.state"], torch.zeros(16, 32)
+    )
+
+
+@pytest.mark.parametrize(
+    "options", [{}, {"dot_product": True}, {"real_state": True, "state_readout_weight": 1.0}]
+)
 def test_grounding_pretraining_changes_the_vlm_and_smolvla_loads_it(cpu_backbone, tmp_path, options):
     import shutil
 
@@ -135,7 +157,7 @@ def test_grounding_reads_the_keys_and_values_the_expert_reads_in_its_last_layer(
             policy.model.forward(
                 images, image_masks, batch["tokens"], batch["token_mask"], state, batch["action"]
             )
-            keys, values = _last_layer_keys_values(policy, batch)
+            keys, values, state_key_value = _last_layer_keys_values(policy, batch)
     finally:
         for hook in hooks:
             hook.remove()
@@ -144,6 +166,10 @@ def test_grounding_reads_the_keys_and_values_the_expert_reads_in_its_last_layer(
     expert_values = seen["v_proj"][:, :tokens].reshape(2, tokens, heads, head_dim).transpose(1, 2)
     assert torch.allclose(keys, expert_keys, atol=1e-5)
     assert torch.allclose(values, expert_values, atol=1e-5)
+    # The prefix ends with the 6 command tokens and the state token; the state read-out reads the latter.
+    assert seen["k_proj"].shape[1] == tokens + 6 + 1
+    expert_state = torch.cat([seen["k_proj"][:, -1], seen["v_proj"][:, -1]], dim=1)
+    assert torch.allclose(state_key_value, expert_state, atol=1e-5)
 
 
 def test_expert_read_head_position_loss_never_moves_where_it_looks():

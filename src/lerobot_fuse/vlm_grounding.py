@@ -52,6 +52,7 @@ TABLE_HALF = 0.25  # metres: target x, y are regressed in units of the table's h
 GROUNDING_TASKS = ("tabletop", "buttons")
 CAMERAS = ("primary", "wrist")
 APPROACH_SHARE = 0.5  # examples with the gripper low over the target
+STATE_READ_DIMS = 3  # the state read-out asks for the gripper's x, y, z (the state's first three entries)
 
 
 def grounding_examples(rng: np.random.Generator, count: int, camera_size: int = 64) -> dict:
@@ -66,7 +67,8 @@ def grounding_examples(rng: np.random.Generator, count: int, camera_size: int = 
         {"observation.images.<camera>": uint8 (count, H, W, 3), "task": list of str, "target": float32
         (count, 2) in table half-widths, "target_pixel.<camera>": float32 (count, 2) column and row
         of the target's centre in that camera's image (may lie outside it), "target_visible.<camera>":
-        bool (count,) whether it lies inside}.
+        bool (count,) whether it lies inside, "observation.state": float32 (count, 7) the robot state
+        the policy would get with these images (`agent_pos`)}.
     """
     from lerobot_fuse.language import COMMAND_ORDER
     from lerobot_fuse.sim.env import FuseSimEnv
@@ -79,7 +81,7 @@ def grounding_examples(rng: np.random.Generator, count: int, camera_size: int = 
     }
     visual = COMMAND_ORDER.index("visual")
     images = {camera: [] for camera in CAMERAS}
-    tasks, targets = [], []
+    tasks, targets, states = [], [], []
     pixels = {camera: [] for camera in CAMERAS}
     for _ in range(count):
         env = envs[GROUNDING_TASKS[int(rng.integers(len(GROUNDING_TASKS)))]]
@@ -100,6 +102,7 @@ def grounding_examples(rng: np.random.Generator, count: int, camera_size: int = 
         for camera in CAMERAS:
             images[camera].append(observation["pixels"][camera])
         tasks.append(command)
+        states.append(observation["agent_pos"])
         targets.append(target[:2] / TABLE_HALF)
         pixels["primary"].append(
             env.cameras.world_to_pixel(target[:2], camera_size, camera_size, float(target[2]))
@@ -107,6 +110,7 @@ def grounding_examples(rng: np.random.Generator, count: int, camera_size: int = 
         pixels["wrist"].append(env.cameras.wrist_pixel(target[:2], env.position, float(env.rpy[2])))
     batch = {f"observation.images.{camera}": np.stack(images[camera]) for camera in CAMERAS}
     batch["task"] = tasks
+    batch["observation.state"] = np.stack(states).astype(np.float32)
     batch["target"] = np.stack(targets).astype(np.float32)
     for camera in CAMERAS:
         pixel = np.stack(pixels[camera]).astype(np.float32)
@@ -179,13 +183,14 @@ class ExpertReadHead(nn.Module):
         return scores, self.position(pooled.flatten(1))
 
 
-def _last_layer_keys_values(policy, batch: dict) -> tuple[Tensor, Tensor]:
-    """SmolVLA's prefix (cameras, command, zero state) through its VLM, as the inference prefill runs it.
+def _last_layer_keys_values(policy, batch: dict) -> tuple[Tensor, Tensor, Tensor]:
+    """SmolVLA's prefix (cameras, command, state) through its VLM, as the inference prefill runs it.
 
     Returns:
         The last layer's cached keys and values (B, heads, cameras * tokens, head_dim) at the image
         tokens, camera after camera in `policy.config.image_features` order: exactly what the expert's
-        last cross-attention layer reads there.
+        last cross-attention layer reads there; and the state token's key and value there, concatenated
+        over heads (B, 2 * heads * head_dim).
     """
     from lerobot.policies.smolvla.modeling_smolvla import make_att_2d_masks
 
@@ -205,17 +210,27 @@ def _last_layer_keys_values(policy, batch: dict) -> tuple[Tensor, Tensor]:
     # without image special tokens, its default).
     image_tokens = len(images) * model.vlm_with_expert.embed_image(images[0][:1]).shape[1]
     last = cache.layers[len(cache.layers) - 1]
-    return last.keys[:, :, :image_tokens], last.values[:, :, :image_tokens]
+    # The state is the prefix's last token.
+    state_key_value = torch.cat([last.keys[:, :, -1].flatten(1), last.values[:, :, -1].flatten(1)], dim=1)
+    return last.keys[:, :, :image_tokens], last.values[:, :, :image_tokens], state_key_value
 
 
-def _to_policy_batch(examples: dict, tokenizer, state_dim: int, max_length: int) -> dict:
+def _to_policy_batch(
+    examples: dict, tokenizer, state_dim: int, max_length: int, state_stats: tuple[Tensor, Tensor] | None
+) -> dict:
+    """The policy's input batch; the state standardised with `state_stats` (mean, std), or zero if None."""
     batch = {
         key: torch.from_numpy(value).permute(0, 3, 1, 2).float() / 255.0
         for key, value in examples.items()
         if key.startswith("observation.images.")
     }
     size = len(examples["task"])
-    batch["observation.state"] = torch.zeros(size, state_dim)
+    if state_stats is None:
+        batch["observation.state"] = torch.zeros(size, state_dim)
+    else:
+        # As the policy's MEAN_STD normaliser would give it (SmolVLA pads it to `max_state_dim`).
+        mean, std = state_stats
+        batch["observation.state"] = (torch.from_numpy(examples["observation.state"]) - mean) / std
     # As SmolVLA's processor: a newline ends the instruction; right padding to the longest.
     encoded = tokenizer(
         [t + "\n" for t in examples["task"]],
@@ -254,6 +269,8 @@ def pretrain_grounding(
     eval_examples: int = 256,
     progress: bool = True,
     dot_product: bool = False,
+    real_state: bool = False,
+    state_readout_weight: float = 0.0,
 ) -> dict[str, float]:
     """Grounding-pretrains the VLM of a `make-tiny-backbone` checkpoint in place.
 
@@ -267,6 +284,12 @@ def pretrain_grounding(
         progress: Show a tqdm progress bar.
         dot_product: Heads score raw keys against a unit query (`ExpertReadHead`) instead of cosines
             with a learned sharpness.
+        real_state: Feed each scene's robot state (standardised with the grounding scenes' own mean
+            and std) instead of a zero state. The state token goes through the VLM in SmolVLA's
+            prefix, and the expert acts on what the VLM's layers make of it; a VLM grounded only with
+            zero states was measured to carry the gripper's position three times less precisely.
+        state_readout_weight: Weight of a regression asking that the state be readable (linear) from the
+            state token's last-layer key and value, where the expert reads it (0: off).
 
     Returns:
         {"accuracy_before", "accuracy_after", "pixel_error_before", "pixel_error_after", the same four
@@ -310,7 +333,10 @@ def pretrain_grounding(
     )
     if config.add_image_special_tokens:
         raise ValueError("pretrain_grounding: expected SmolVLA's default add_image_special_tokens=False")
+    state_readout = nn.Linear(2 * text_config.num_key_value_heads * text_config.head_dim, STATE_READ_DIMS)
     trained = list(vlm.parameters()) + list(heads.parameters())
+    if state_readout_weight > 0:
+        trained += list(state_readout.parameters())
     optimizer = torch.optim.AdamW(trained, lr=lr, weight_decay=0.01)
     warmup = max(1, steps // 20)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
@@ -318,19 +344,21 @@ def pretrain_grounding(
         lambda s: min(1.0, (s + 1) / warmup) * 0.5 * (1 + np.cos(np.pi * min(1.0, s / max(1, steps)))),
     )
     rng = np.random.default_rng(seed)
+    eval_examples_ = grounding_examples(np.random.default_rng(seed + 1), eval_examples, camera_size)
+    state_stats = None
+    if real_state:
+        states = torch.from_numpy(eval_examples_["observation.state"])
+        state_stats = (states.mean(0), states.std(0).clamp_min(1e-3))
     eval_batch = _to_policy_batch(
-        grounding_examples(np.random.default_rng(seed + 1), eval_examples, camera_size),
-        tokenizer,
-        config.max_state_dim,
-        config.tokenizer_max_length,
+        eval_examples_, tokenizer, config.max_state_dim, config.tokenizer_max_length, state_stats
     )
 
     def read(batch: dict) -> dict[str, dict[str, Tensor]]:
         """Per camera: scores, target token, pooled position, target position, visibility, own error."""
-        keys, values = _last_layer_keys_values(policy, batch)
+        keys, values, state_key_value = _last_layer_keys_values(policy, batch)
         per_camera = keys.shape[2] // len(cameras)
         grid = round(per_camera**0.5)
-        out = {}
+        out = {"state": state_key_value}
         for i, camera in enumerate(cameras):
             tokens = slice(i * per_camera, (i + 1) * per_camera)
             camera_keys, camera_values = keys[:, :, tokens], values[:, :, tokens]
@@ -370,7 +398,8 @@ def pretrain_grounding(
             out = read(eval_batch)
         policy.train()
         metrics = {}
-        for camera, camera_out in out.items():
+        for camera in cameras:
+            camera_out = out[camera]
             visible = camera_out["visible"]
             found = camera_out["scores"].mean(1).argmax(1) == camera_out["labels"]
             error = ((camera_out["position"] - camera_out["target"]) * camera_size / 2).norm(dim=1)
@@ -386,11 +415,17 @@ def pretrain_grounding(
             tokenizer,
             config.max_state_dim,
             config.tokenizer_max_length,
+            state_stats,
         )
         out = read(batch)
-        per_camera = {camera: losses(camera_out) for camera, camera_out in out.items()}
+        per_camera = {camera: losses(out[camera]) for camera in cameras}
         pointing = sum(p for p, _ in per_camera.values())
         loss = pointing + POSITION_WEIGHT * sum(q for _, q in per_camera.values())
+        if state_readout_weight > 0:
+            read_state = state_readout(out["state"])
+            loss = loss + state_readout_weight * nn.functional.mse_loss(
+                read_state, batch["observation.state"][:, :STATE_READ_DIMS]
+            )
         optimizer.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(trained, 1.0)
