@@ -90,7 +90,7 @@ def test_grounding_batch_feeds_the_scenes_standardised_state_or_a_zero_state(cpu
 
 
 @pytest.mark.parametrize(
-    "options", [{}, {"dot_product": True}, {"real_state": True, "state_readout_weight": 1.0}]
+    "options", [{}, {"dot_product": True}, {"real_state": False, "state_readout_weight": 0.0}]
 )
 def test_grounding_pretraining_changes_the_vlm_and_smolvla_loads_it(cpu_backbone, tmp_path, options):
     import shutil

@@ -18,7 +18,10 @@ values of that camera's tokens with one fixed query per key/value head. A cross-
 query point at the target's token, a regression that the values it pools give the target's pixel
 position in that camera's image, and a dense regression that every token's value give its own cell's
 position. Half the grounding scenes put the gripper low over the target, so the wrist camera learns it
-too (where it is in view). It runs through
+too (where it is in view). Each scene's robot state goes in with it, and a read-out asks that the state
+stay readable at the state token: a VLM grounded with a zero state learned to blur the state token,
+and a policy on it could not act even on the target's exact position (docs/reproduce.md rows 33-36).
+It runs through
 SmolVLA's own prefix embedding and VLM forward; afterwards the head is dropped and the VLM's weights
 are saved with `save_pretrained` into the backbone's `vlm/` folder, from where SmolVLA loads them
 (`load_vlm_weights=true`), and the SmolVLA checkpoint at the backbone's top level is rewritten with
@@ -269,8 +272,8 @@ def pretrain_grounding(
     eval_examples: int = 256,
     progress: bool = True,
     dot_product: bool = False,
-    real_state: bool = False,
-    state_readout_weight: float = 0.0,
+    real_state: bool = True,
+    state_readout_weight: float = 1.0,
 ) -> dict[str, float]:
     """Grounding-pretrains the VLM of a `make-tiny-backbone` checkpoint in place.
 
@@ -286,10 +289,13 @@ def pretrain_grounding(
             with a learned sharpness.
         real_state: Feed each scene's robot state (standardised with the grounding scenes' own mean
             and std) instead of a zero state. The state token goes through the VLM in SmolVLA's
-            prefix, and the expert acts on what the VLM's layers make of it; a VLM grounded only with
-            zero states was measured to carry the gripper's position three times less precisely.
-        state_readout_weight: Weight of a regression asking that the state be readable (linear) from the
-            state token's last-layer key and value, where the expert reads it (0: off).
+            prefix, and the expert acts on what the VLM's layers make of it. Measured (docs/reproduce.md
+            rows 33-36): with the target's exact position in the state, a policy on a random `cpu`
+            backbone succeeds in 82%, on one grounded with zero states in 20%, on one grounded with real
+            states and the read-out below in 64%.
+        state_readout_weight: Weight of a regression asking that the gripper's x, y, z be linearly
+            readable from the state token's last-layer key and value, where the expert reads it (0: off;
+            not measured apart from `real_state`).
 
     Returns:
         {"accuracy_before", "accuracy_after", "pixel_error_before", "pixel_error_after", the same four
