@@ -25,6 +25,17 @@ from lerobot_fuse.generative import COMBINATIONS
 EVERYTHING = frozenset({"visual", "tactile", "audio"})
 
 
+def _assert_same_gradient(actual: torch.Tensor, expected: torch.Tensor, name: str) -> None:
+    """Equal up to float summation order: the absolute tolerance scales with the tensor's largest entry.
+
+    A weight gradient is a sum over the batch; summed in another order (another layout, or a threaded
+    convolution backward) an entry near zero beside large ones moves by about 1e-7 of the large ones,
+    which a fixed atol of 1e-6 failed once on an audio stem convolution (CI, 2026-12-17).
+    """
+    scale = float(expected.abs().max())
+    torch.testing.assert_close(actual, expected, rtol=1e-4, atol=1e-6 + 1e-5 * scale, msg=name)
+
+
 def _segment(length: int, batch: int = 2, width: int = 3, seed: int = 0):
     generator = torch.Generator().manual_seed(seed)
     embeddings = torch.randn(batch, length, width, generator=generator)
@@ -118,7 +129,7 @@ def test_efficient_and_faithful_modes_give_the_same_loss_when_every_combination_
     assert efficient[1]["loss_generative"] > 0 and efficient[1]["loss_contrastive"] > 0
     assert set(efficient[2]) == set(faithful[2])
     for name, grad in faithful[2].items():
-        torch.testing.assert_close(efficient[2][name], grad, rtol=1e-4, atol=1e-6, msg=name)
+        _assert_same_gradient(efficient[2][name], grad, name)
 
 
 def test_sampled_combinations_give_the_masked_layouts_loss(make_policy):
@@ -185,7 +196,7 @@ def test_packed_losses_equal_the_masked_ones_on_every_backbone(make_policy, back
     packed = _loss_and_grads(policy, batch, "packed", 7, seed=0)
     torch.testing.assert_close(packed[0], masked[0], rtol=1e-5, atol=1e-6)
     for name, grad in masked[2].items():
-        torch.testing.assert_close(packed[2][name], grad, rtol=1e-4, atol=1e-6, msg=name)
+        _assert_same_gradient(packed[2][name], grad, name)
     # The shared-camera layout is another computation: its auxiliary losses differ.
     shared = _loss_and_grads(policy, batch, "shared_cameras", 7, seed=0)[1]
     assert abs(shared["loss_bc"] - masked[1]["loss_bc"]) < 1e-6
