@@ -26,14 +26,15 @@ EVERYTHING = frozenset({"visual", "tactile", "audio"})
 
 
 def _assert_same_gradient(actual: torch.Tensor, expected: torch.Tensor, name: str) -> None:
-    """Equal up to float summation order: the absolute tolerance scales with the tensor's largest entry.
+    """Equal up to float rounding: the absolute tolerance scales with the tensor's largest entry.
 
-    A weight gradient is a sum over the batch; summed in another order (another layout, or a threaded
-    convolution backward) an entry near zero beside large ones moves by about 1e-7 of the large ones,
-    which a fixed atol of 1e-6 failed once on an audio stem convolution (CI, 2026-12-17).
+    The two layouts sum in another order, and the audio stem's weight-standardised convolution turns that
+    into differences of up to about 5e-5 of the gradient's largest entry (measured over three
+    initialisations per backbone, 2026-12-17; a fixed atol of 1e-6 failed in CI). A token leaking past
+    its mask changes gradients by far more than 1e-4 of their largest entry.
     """
     scale = float(expected.abs().max())
-    torch.testing.assert_close(actual, expected, rtol=1e-4, atol=1e-6 + 1e-5 * scale, msg=name)
+    torch.testing.assert_close(actual, expected, rtol=1e-4, atol=1e-6 + 1e-4 * scale, msg=name)
 
 
 def _segment(length: int, batch: int = 2, width: int = 3, seed: int = 0):
