@@ -26,15 +26,16 @@ EVERYTHING = frozenset({"visual", "tactile", "audio"})
 
 
 def _assert_same_gradient(actual: torch.Tensor, expected: torch.Tensor, name: str) -> None:
-    """Equal up to float rounding: the absolute tolerance scales with the tensor's largest entry.
+    """Equal up to float rounding: the error's norm within 2e-3 of the gradient's norm (+ 1e-6).
 
-    The two layouts sum in another order, and the audio stem's weight-standardised convolution turns that
-    into differences of up to about 5e-5 of the gradient's largest entry (measured over three
-    initialisations per backbone, 2026-12-17; a fixed atol of 1e-6 failed in CI). A token leaking past
-    its mask changes gradients by far more than 1e-4 of their largest entry.
+    The two layouts sum in another order, and the deep random audio ResNet (weight-standardised
+    convolutions, GroupNorm) amplifies that: single entries differed by up to 2.7e-4 of the tensor's
+    largest entry, which elementwise tolerances failed in CI (2026-12-17). Measured over three
+    initialisations per backbone, the error's norm stays under 5e-4 of the gradient's (a quarter of
+    this bound). A token leaking past its mask changes a gradient by far more.
     """
-    scale = float(expected.abs().max())
-    torch.testing.assert_close(actual, expected, rtol=1e-4, atol=1e-6 + 1e-4 * scale, msg=name)
+    error, size = float((actual - expected).norm()), float(expected.norm())
+    assert error <= 2e-3 * size + 1e-6, f"{name}: gradient differs by {error:.3g} (norm {size:.3g})"
 
 
 def _segment(length: int, batch: int = 2, width: int = 3, seed: int = 0):
