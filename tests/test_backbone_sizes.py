@@ -89,6 +89,11 @@ def test_grounding_batch_feeds_the_scenes_standardised_state_or_a_zero_state(cpu
     )
 
 
+def test_state_readout_without_real_state_is_refused(cpu_backbone):
+    with pytest.raises(ValueError, match="state_readout_weight > 0 needs real_state=True"):
+        pretrain_grounding(cpu_backbone, steps=1, real_state=False, state_readout_weight=1.0, progress=False)
+
+
 @pytest.mark.parametrize(
     "options", [{}, {"dot_product": True}, {"real_state": False, "state_readout_weight": 0.0}]
 )

@@ -339,6 +339,11 @@ def pretrain_grounding(
     )
     if config.add_image_special_tokens:
         raise ValueError("pretrain_grounding: expected SmolVLA's default add_image_special_tokens=False")
+    if state_readout_weight > 0 and not real_state:
+        raise ValueError(
+            "pretrain_grounding: state_readout_weight > 0 needs real_state=True (a zero state has nothing "
+            f"to read out), found state_readout_weight={state_readout_weight}, real_state=False"
+        )
     state_readout = nn.Linear(2 * text_config.num_key_value_heads * text_config.head_dim, STATE_READ_DIMS)
     trained = list(vlm.parameters()) + list(heads.parameters())
     if state_readout_weight > 0:
@@ -350,13 +355,13 @@ def pretrain_grounding(
         lambda s: min(1.0, (s + 1) / warmup) * 0.5 * (1 + np.cos(np.pi * min(1.0, s / max(1, steps)))),
     )
     rng = np.random.default_rng(seed)
-    eval_examples_ = grounding_examples(np.random.default_rng(seed + 1), eval_examples, camera_size)
+    held_out = grounding_examples(np.random.default_rng(seed + 1), eval_examples, camera_size)
     state_stats = None
     if real_state:
-        states = torch.from_numpy(eval_examples_["observation.state"])
+        states = torch.from_numpy(held_out["observation.state"])
         state_stats = (states.mean(0), states.std(0).clamp_min(1e-3))
     eval_batch = _to_policy_batch(
-        eval_examples_, tokenizer, config.max_state_dim, config.tokenizer_max_length, state_stats
+        held_out, tokenizer, config.max_state_dim, config.tokenizer_max_length, state_stats
     )
 
     def read(batch: dict) -> dict[str, dict[str, Tensor]]:
