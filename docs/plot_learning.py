@@ -1,6 +1,9 @@
 """Draws docs/learning_tabletop.png from docs/learning_tabletop.json (the "Learnability" runs).
 
-Usage: python docs/plot_learning.py docs/learning_tabletop.json docs/learning_tabletop.png
+Usage: python docs/plot_learning.py docs/learning_tabletop.json docs/learning_tabletop.png [ROWS]
+
+ROWS (optional, comma-separated row numbers, e.g. 12,28,39) keeps only those rows' runs (every training
+seed of each), for a figure that shows the current recipe against its predecessors.
 """
 
 import json
@@ -12,9 +15,17 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 
-def main(source: str, target: str) -> None:
+def _row_number(label: str) -> str:
+    # Labels start with their row: "12: ..." or "12, training seed 1".
+    return label.split(":")[0].split(",")[0].strip()
+
+
+def main(source: str, target: str, rows: str | None = None) -> None:
     data = json.loads(open(source).read())
     runs = data["runs"]
+    if rows:
+        kept = set(rows.split(","))
+        runs = [run for run in runs if _row_number(run["label"]) in kept]
     # The legend takes a row per two runs: the figure grows with it rather than covering the axes.
     legend_height = 0.17 * ((len(runs) + 1) // 2)
     figure, (success_axis, gap_axis) = plt.subplots(1, 2, figsize=(11, 4.7 + legend_height))
@@ -46,4 +57,4 @@ def main(source: str, target: str) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], sys.argv[2])
+    main(*sys.argv[1:4])
