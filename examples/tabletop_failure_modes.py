@@ -1,10 +1,11 @@
 """Where a tabletop policy goes wrong: replays a checkpoint on `lerobot-eval`'s scenes and reads the simulator.
 
 For each episode (seeds `--seed`, `--seed + 1`, ... as `lerobot-eval --seed` uses them) it records where
-the gripper first closed (or, if it never closed, its lowest point), which object was nearest there
-and how far the target was. A policy that picks the wrong object and one that reaches the right one
-imprecisely fail the same way in `lerobot-eval`'s success rate; this tells them apart. The policy's
-own sampling noise differs from `lerobot-eval`'s, so its success rate differs by run noise.
+the gripper first closed (or, if it never closed, its lowest point), which object was nearest there,
+how far that object and how far the target were. A policy that picks the wrong object and one that
+reaches the right one imprecisely fail the same way in `lerobot-eval`'s success rate; this tells them
+apart. The policy's own sampling noise differs from `lerobot-eval`'s, so its success rate differs by
+run noise.
 
 With `--replan` the policy draws a new action chunk at every step, and each step's xy move is compared
 with the ideal one, clip(target - gripper, 5 cm), while the gripper is open: the median error with the
@@ -76,6 +77,8 @@ def replay(checkpoint: str, episodes: int, seed: int, replan: bool = False) -> l
                 "closed": closed_at is not None,
                 "nearest_is_target": int(distances.argmin()) == scene.target_index,
                 "target_distance": float(distances[scene.target_index]),
+                # Tells a grasp at the wrong object (small) from a close far from every object (large).
+                "nearest_distance": float(distances.min()),
                 **({"move_errors": move_errors} if replan else {}),
             }
         )
@@ -99,6 +102,12 @@ def main() -> None:
             f"target in {sum(r['nearest_is_target'] for r in failures)}, target distance median "
             f"{np.median([r['target_distance'] for r in failures]):.3f} m"
         )
+        elsewhere = [r for r in failures if r["closed"] and not r["nearest_is_target"]]
+        if elsewhere:
+            print(
+                f"{len(elsewhere)} closed nearer another object than the target, at a median "
+                f"{np.median([r['nearest_distance'] for r in elsewhere]):.3f} m from it"
+            )
     if args.replan:
         for view in ("in_view", "out_of_view"):
             errors = [e for r in records for e in r["move_errors"][view]]

@@ -36,7 +36,7 @@ the same budget; grounding the wrist camera too, 32-54% over three (an input pro
 leans on the wrist camera: swapping it between frames costs 0.59 of loss, the third-person camera
 0.02). Those groundings fed the VLM a zero state, and the frozen VLM then blurred the state token the
 expert reads (with the exact target in its state, 20% against 82% on a random backbone); with each
-scene's real state and the state read-out (the defaults), 62-74% over two seeds at 2000 steps.
+scene's real state and the state read-out (the defaults), 62-74% over three seeds at 2000 steps.
 """
 
 from __future__ import annotations

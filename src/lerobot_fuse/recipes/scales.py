@@ -76,7 +76,7 @@ SCALES: dict[str, Scale] = {
     # The CPU reproduction. The 2026-12-12 run (tiny random backbone, 40 vision demonstrations, 600
     # pretraining steps) took 84 min and left every policy below 15%; the backbone is now `cpu` with a
     # VLM grounded where the expert reads it, and more demonstrations (docs/reproduce.md,
-    # "Learnability": 62-74% of new tabletop scenes, two training seeds, after these 1500 grounding steps
+    # "Learnability": 62-74% of new tabletop scenes, three training seeds, after these 1500 grounding steps
     # (both cameras, real states) and 2000 pretraining steps). Not yet rerun or resized to the 2-hour
     # budget with these settings.
     "small": Scale(
