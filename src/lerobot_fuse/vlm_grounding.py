@@ -312,6 +312,11 @@ def pretrain_grounding(
 
     from lerobot_fuse.backbones.tiny_backbone import VLM_SUBDIR
 
+    if state_readout_weight > 0 and not real_state:
+        raise ValueError(
+            "pretrain_grounding: state_readout_weight > 0 needs real_state=True (a zero state has nothing "
+            f"to read out), found state_readout_weight={state_readout_weight}, real_state=False"
+        )
     start = time.perf_counter()
     backbone_dir = Path(backbone_dir)
     vlm_dir = backbone_dir / VLM_SUBDIR
@@ -341,11 +346,6 @@ def pretrain_grounding(
     )
     if config.add_image_special_tokens:
         raise ValueError("pretrain_grounding: expected SmolVLA's default add_image_special_tokens=False")
-    if state_readout_weight > 0 and not real_state:
-        raise ValueError(
-            "pretrain_grounding: state_readout_weight > 0 needs real_state=True (a zero state has nothing "
-            f"to read out), found state_readout_weight={state_readout_weight}, real_state=False"
-        )
     state_readout = nn.Linear(2 * text_config.num_key_value_heads * text_config.head_dim, STATE_READ_DIMS)
     trained = list(vlm.parameters()) + list(heads.parameters())
     if state_readout_weight > 0:
