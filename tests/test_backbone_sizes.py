@@ -8,7 +8,7 @@ from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
 from safetensors.torch import load_file
 
 from lerobot_fuse.backbones.tiny_backbone import VLM_SUBDIR, make_tiny_backbone
-from lerobot_fuse.vlm_grounding import TABLE_HALF, grounding_examples, pretrain_grounding
+from lerobot_fuse.vlm_grounding import HEADS_FILE, TABLE_HALF, grounding_examples, pretrain_grounding
 
 
 def _load(directory, **overrides) -> SmolVLAPolicy:
@@ -128,6 +128,10 @@ def test_grounding_pretraining_changes_the_vlm_and_smolvla_loads_it(cpu_backbone
     checkpoint = policy.model.vlm_with_expert.vlm.state_dict()
     assert torch.equal(checkpoint[name], after[key])
     assert set(policy.config.image_features) == {"observation.images.primary"}
+    # The heads are kept beside it (pointing can be checked later on other scenes).
+    heads = load_file(directory / HEADS_FILE)
+    assert {"heads.primary.query", "heads.wrist.query", "state_readout.weight"} <= set(heads)
+    assert ("state_mean" in heads) == options.get("real_state", True)
 
 
 def test_grounding_reads_the_keys_and_values_the_expert_reads_in_its_last_layer(cpu_backbone):

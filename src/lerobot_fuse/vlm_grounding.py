@@ -57,6 +57,9 @@ TABLE_HALF = 0.25  # metres: target x, y are regressed in units of the table's h
 GROUNDING_TASKS = ("tabletop", "buttons")
 CAMERAS = ("primary", "wrist")
 APPROACH_SHARE = 0.5  # examples with the gripper low over the target
+# Where `pretrain_grounding` keeps its heads (per-camera pointing heads, state read-out, state statistics),
+# so pointing can later be checked on any scene (e.g. the evaluation scenes a policy failed).
+HEADS_FILE = "grounding_heads.safetensors"
 STATE_READ_DIMS = 3  # the state read-out asks for the gripper's x, y, z (the state's first three entries)
 
 
@@ -453,6 +456,13 @@ def pretrain_grounding(
     config.freeze_vision_encoder = True
     config.train_expert_only = True
     policy.save_pretrained(backbone_dir)
+    from safetensors.torch import save_file
+
+    kept = {f"heads.{k}": v for k, v in heads.state_dict().items()}
+    kept.update({f"state_readout.{k}": v for k, v in state_readout.state_dict().items()})
+    if state_stats is not None:
+        kept["state_mean"], kept["state_std"] = state_stats
+    save_file({k: v.detach().contiguous() for k, v in kept.items()}, str(backbone_dir / HEADS_FILE))
     result = {"seconds": time.perf_counter() - start}
     for camera in cameras:
         # The third-person camera keeps the unprefixed names (the first grounding runs had only it).
