@@ -302,6 +302,9 @@ def pretrain_grounding(
             readable from the state token's last-layer key and value, where the expert reads it (0: off;
             not measured apart from `real_state`).
 
+    The VLM and the backbone checkpoint are rewritten in place; the heads, the state read-out and the
+    grounding scenes' state statistics are written to `HEADS_FILE` beside them.
+
     Returns:
         {"accuracy_before", "accuracy_after", "pixel_error_before", "pixel_error_after", the same four
         prefixed "wrist_", "seconds"}: on held-out scenes where the camera sees the target, the share in
