@@ -8,7 +8,13 @@ from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
 from safetensors.torch import load_file
 
 from lerobot_fuse.backbones.tiny_backbone import VLM_SUBDIR, make_tiny_backbone
-from lerobot_fuse.vlm_grounding import HEADS_FILE, TABLE_HALF, grounding_examples, pretrain_grounding
+from lerobot_fuse.vlm_grounding import (
+    HEADS_FILE,
+    TABLE_HALF,
+    grounding_examples,
+    pointing,
+    pretrain_grounding,
+)
 
 
 def _load(directory, **overrides) -> SmolVLAPolicy:
@@ -132,6 +138,12 @@ def test_grounding_pretraining_changes_the_vlm_and_smolvla_loads_it(cpu_backbone
     heads = load_file(directory / HEADS_FILE)
     assert {"heads.primary.query", "heads.wrist.query", "state_readout.weight"} <= set(heads)
     assert ("state_mean" in heads) == options.get("real_state", True)
+    # Reloaded, they point as pretrain_grounding measured on its own held-out scenes (seed + 1).
+    found = pointing(directory, grounding_examples(np.random.default_rng(1), 8, 64))
+    for camera, prefix in (("primary", ""), ("wrist", "wrist_")):
+        hits, visible = found[camera]
+        if visible.any():
+            assert hits[visible].mean() == pytest.approx(result[f"{prefix}accuracy_after"])
 
 
 def test_grounding_reads_the_keys_and_values_the_expert_reads_in_its_last_layer(cpu_backbone):
@@ -247,3 +259,8 @@ def test_make_tiny_backbone_cli_keeps_and_prints_the_grounding_result(tmp_path, 
     assert {"accuracy_after", "wrist_pixel_error_after"} <= set(saved) and saved["seconds"] > 0
     printed = capsys.readouterr().out
     assert json.loads(printed[printed.rindex("{\n") :]) == saved
+
+
+def test_pointing_names_the_missing_heads_file(cpu_backbone):
+    with pytest.raises(FileNotFoundError, match=HEADS_FILE):
+        pointing(cpu_backbone, grounding_examples(np.random.default_rng(0), 2, 64))

@@ -483,3 +483,68 @@ def pretrain_grounding(
             after[camera][1],
         )
     return result
+
+
+def pointing(backbone_dir: str | Path, examples: dict) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Where a grounded backbone's VLM points, read with the heads `pretrain_grounding` kept beside it.
+
+    Args:
+        backbone_dir: A directory grounded by `pretrain_grounding` (it holds `HEADS_FILE`).
+        examples: Scenes in `grounding_examples`' layout: both cameras' images, "task",
+            "observation.state" (raw; standardised with the grounding's own statistics) and
+            "target_pixel.<camera>" / "target_visible.<camera>".
+
+    Returns:
+        Per camera: (found, visible), bool arrays (examples,): whether the head's best-scored image token
+        is the target's, and whether the target lies inside that camera's image.
+    """
+    from lerobot.configs import FeatureType, PolicyFeature, PreTrainedConfig
+    from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
+    from safetensors.torch import load_file
+    from transformers import AutoTokenizer
+
+    from lerobot_fuse.backbones.tiny_backbone import VLM_SUBDIR
+
+    backbone_dir = Path(backbone_dir)
+    heads_path = backbone_dir / HEADS_FILE
+    if not heads_path.is_file():
+        raise FileNotFoundError(
+            f"pointing: expected the grounding heads at {heads_path} (written by pretrain_grounding, i.e. "
+            "`make-tiny-backbone --grounding-steps N`), found no such file"
+        )
+    saved = load_file(str(heads_path))
+    config = PreTrainedConfig.from_pretrained(backbone_dir)
+    config.vlm_model_name = str((backbone_dir / VLM_SUBDIR).resolve())
+    camera_size = config.resize_imgs_with_padding[0]
+    # The cameras in the order `pretrain_grounding` read them (declared ones first, then the others).
+    for camera in CAMERAS:
+        key = f"observation.images.{camera}"
+        config.input_features[key] = PolicyFeature(FeatureType.VISUAL, (3, camera_size, camera_size))
+    policy = SmolVLAPolicy.from_pretrained(backbone_dir, config=config).eval()
+    text_config = policy.model.vlm_with_expert.vlm.config.text_config
+    cameras = [key.removeprefix("observation.images.") for key in config.image_features]
+    state_stats = (saved["state_mean"], saved["state_std"]) if "state_mean" in saved else None
+    batch = _to_policy_batch(
+        examples,
+        AutoTokenizer.from_pretrained(backbone_dir / VLM_SUBDIR),
+        config.max_state_dim,
+        config.tokenizer_max_length,
+        state_stats,
+    )
+    with torch.no_grad():
+        keys, values, _ = _last_layer_keys_values(policy, batch)
+    per_camera = keys.shape[2] // len(cameras)
+    grid = round(per_camera**0.5)
+    out = {}
+    for i, camera in enumerate(cameras):
+        dot_product = f"heads.{camera}.log_sharpness" not in saved
+        head = ExpertReadHead(text_config.num_key_value_heads, text_config.head_dim, dot_product)
+        prefix = f"heads.{camera}."
+        head.load_state_dict({k.removeprefix(prefix): v for k, v in saved.items() if k.startswith(prefix)})
+        tokens = slice(i * per_camera, (i + 1) * per_camera)
+        with torch.no_grad():
+            scores, _ = head(keys[:, :, tokens], values[:, :, tokens])
+        pixel = batch[f"target_pixel.{camera}"]
+        found = scores.mean(1).argmax(1) == target_token(pixel.clamp(0, camera_size - 1), camera_size, grid)
+        out[camera] = (found.numpy(), batch[f"target_visible.{camera}"].numpy())
+    return out
