@@ -18,7 +18,7 @@ import json
 import numpy as np
 
 from lerobot_fuse.sim.env import FuseSimEnv
-from lerobot_fuse.vlm_grounding import CAMERAS, pointing
+from lerobot_fuse.vlm_grounding import frame_example, pointing, stack_examples
 
 
 def evaluation_scenes(episodes: int, seed: int, camera_size: int = 64) -> dict:
@@ -30,28 +30,11 @@ def evaluation_scenes(episodes: int, seed: int, camera_size: int = 64) -> dict:
         camera_height=camera_size,
         camera_width=camera_size,
     )
-    images = {camera: [] for camera in CAMERAS}
-    pixels = {camera: [] for camera in CAMERAS}
-    tasks, states = [], []
+    frames = []
     for episode in range(episodes):
         observation, _ = env.reset(seed=seed + episode)
-        target = env.target_position()
-        for camera in CAMERAS:
-            images[camera].append(observation["pixels"][camera])
-        tasks.append(env.scene.instruction)
-        states.append(observation["agent_pos"])
-        pixels["primary"].append(
-            env.cameras.world_to_pixel(target[:2], camera_size, camera_size, float(target[2]))
-        )
-        pixels["wrist"].append(env.cameras.wrist_pixel(target[:2], env.position, float(env.rpy[2])))
-    examples = {f"observation.images.{camera}": np.stack(images[camera]) for camera in CAMERAS}
-    examples["task"] = tasks
-    examples["observation.state"] = np.stack(states).astype(np.float32)
-    for camera in CAMERAS:
-        pixel = np.stack(pixels[camera]).astype(np.float32)
-        examples[f"target_pixel.{camera}"] = pixel
-        examples[f"target_visible.{camera}"] = np.all((pixel >= 0) & (pixel < camera_size), axis=1)
-    return examples
+        frames.append(frame_example(env, observation, env.scene.instruction))
+    return stack_examples(frames, camera_size)
 
 
 def main() -> None:

@@ -88,9 +88,7 @@ def grounding_examples(rng: np.random.Generator, count: int, camera_size: int = 
         for task in GROUNDING_TASKS
     }
     visual = COMMAND_ORDER.index("visual")
-    images = {camera: [] for camera in CAMERAS}
-    tasks, targets, states = [], [], []
-    pixels = {camera: [] for camera in CAMERAS}
+    frames = []
     for _ in range(count):
         env = envs[GROUNDING_TASKS[int(rng.integers(len(GROUNDING_TASKS)))]]
         observation, _ = env.reset(seed=int(rng.integers(2**31)))
@@ -107,22 +105,33 @@ def grounding_examples(rng: np.random.Generator, count: int, camera_size: int = 
         command = scene.simple_instruction
         if scene.unique_commands and scene.unique_commands[visual] and rng.random() < 0.5:
             command = scene.commands[visual]
-        for camera in CAMERAS:
-            images[camera].append(observation["pixels"][camera])
-        tasks.append(command)
-        states.append(observation["agent_pos"])
-        targets.append(target[:2] / TABLE_HALF)
-        pixels["primary"].append(
-            env.cameras.world_to_pixel(target[:2], camera_size, camera_size, float(target[2]))
-        )
-        pixels["wrist"].append(env.cameras.wrist_pixel(target[:2], env.position, float(env.rpy[2])))
-    batch = {f"observation.images.{camera}": np.stack(images[camera]) for camera in CAMERAS}
-    batch["task"] = tasks
-    batch["observation.state"] = np.stack(states).astype(np.float32)
-    batch["target"] = np.stack(targets).astype(np.float32)
+        frames.append(frame_example(env, observation, command))
+    return stack_examples(frames, camera_size)
+
+
+def frame_example(env, observation: dict, command: str) -> dict:
+    """One example of `grounding_examples`' layout from a `FuseSimEnv` frame and the command naming its target."""
+    target = env.target_position()
+    camera_size = observation["pixels"]["primary"].shape[0]
+    example = {f"observation.images.{camera}": observation["pixels"][camera] for camera in CAMERAS}
+    example.update(
+        task=command, target=target[:2] / TABLE_HALF, **{"observation.state": observation["agent_pos"]}
+    )
+    example["target_pixel.primary"] = env.cameras.world_to_pixel(
+        target[:2], camera_size, camera_size, float(target[2])
+    )
+    example["target_pixel.wrist"] = env.cameras.wrist_pixel(target[:2], env.position, float(env.rpy[2]))
+    return example
+
+
+def stack_examples(frames: list[dict], camera_size: int) -> dict:
+    """`frame_example`s stacked into a batch of `grounding_examples`' layout (with visibility flags)."""
+    batch = {key: np.stack([frame[key] for frame in frames]) for key in frames[0] if key != "task"}
+    batch["task"] = [frame["task"] for frame in frames]
+    for key in ("observation.state", "target", "target_pixel.primary", "target_pixel.wrist"):
+        batch[key] = batch[key].astype(np.float32)
     for camera in CAMERAS:
-        pixel = np.stack(pixels[camera]).astype(np.float32)
-        batch[f"target_pixel.{camera}"] = pixel
+        pixel = batch[f"target_pixel.{camera}"]
         batch[f"target_visible.{camera}"] = np.all((pixel >= 0) & (pixel < camera_size), axis=1)
     return batch
 
