@@ -34,7 +34,7 @@ def evaluation_scenes(episodes: int, seed: int, camera_size: int = 64) -> dict:
     for episode in range(episodes):
         observation, _ = env.reset(seed=seed + episode)
         frames.append(frame_example(env, observation, env.scene.instruction))
-    return stack_examples(frames, camera_size)
+    return stack_examples(frames)
 
 
 def main() -> None:

@@ -140,10 +140,11 @@ def test_grounding_pretraining_changes_the_vlm_and_smolvla_loads_it(cpu_backbone
     assert ("state_mean" in heads) == options.get("real_state", True)
     # Reloaded, they point as pretrain_grounding measured on its own held-out scenes (seed + 1).
     found = pointing(directory, grounding_examples(np.random.default_rng(1), 8, 64))
-    for camera, prefix in (("primary", ""), ("wrist", "wrist_")):
-        hits, visible = found[camera]
-        if visible.any():
-            assert hits[visible].mean() == pytest.approx(result[f"{prefix}accuracy_after"])
+    hits, visible = found["primary"]
+    assert visible.any() and hits[visible].mean() == pytest.approx(result["accuracy_after"])
+    hits, visible = found["wrist"]
+    if visible.any():  # the wrist camera may see none of 8 targets
+        assert hits[visible].mean() == pytest.approx(result["wrist_accuracy_after"])
 
 
 def test_grounding_reads_the_keys_and_values_the_expert_reads_in_its_last_layer(cpu_backbone):

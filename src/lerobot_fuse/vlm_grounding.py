@@ -106,7 +106,7 @@ def grounding_examples(rng: np.random.Generator, count: int, camera_size: int = 
         if scene.unique_commands and scene.unique_commands[visual] and rng.random() < 0.5:
             command = scene.commands[visual]
         frames.append(frame_example(env, observation, command))
-    return stack_examples(frames, camera_size)
+    return stack_examples(frames)
 
 
 def frame_example(env, observation: dict, command: str) -> dict:
@@ -124,7 +124,7 @@ def frame_example(env, observation: dict, command: str) -> dict:
     return example
 
 
-def stack_examples(frames: list[dict], camera_size: int) -> dict:
+def stack_examples(frames: list[dict]) -> dict:
     """`frame_example`s stacked into a batch of `grounding_examples`' layout (with visibility flags)."""
     batch = {key: np.stack([frame[key] for frame in frames]) for key in frames[0] if key != "task"}
     batch["task"] = [frame["task"] for frame in frames]
@@ -132,7 +132,8 @@ def stack_examples(frames: list[dict], camera_size: int) -> dict:
         batch[key] = batch[key].astype(np.float32)
     for camera in CAMERAS:
         pixel = batch[f"target_pixel.{camera}"]
-        batch[f"target_visible.{camera}"] = np.all((pixel >= 0) & (pixel < camera_size), axis=1)
+        height, width = batch[f"observation.images.{camera}"].shape[1:3]
+        batch[f"target_visible.{camera}"] = np.all((pixel >= 0) & (pixel < (width, height)), axis=1)
     return batch
 
 
@@ -277,6 +278,27 @@ def target_token(target_pixel: Tensor, image_size: int, grid: int) -> Tensor:
     return cell[:, 1] * grid + cell[:, 0]
 
 
+def _load_with_both_cameras(backbone_dir: Path, **overrides):
+    """The backbone's SmolVLA policy reading both simulator cameras, whichever the checkpoint declares.
+
+    Declared cameras keep their place, the others follow: the order in which grounding reads them.
+    """
+    from lerobot.configs import FeatureType, PolicyFeature, PreTrainedConfig
+    from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
+
+    from lerobot_fuse.backbones.tiny_backbone import VLM_SUBDIR
+
+    config = PreTrainedConfig.from_pretrained(backbone_dir)
+    config.vlm_model_name = str((Path(backbone_dir) / VLM_SUBDIR).resolve())
+    for name, value in overrides.items():
+        setattr(config, name, value)
+    camera_size = config.resize_imgs_with_padding[0]
+    for camera in CAMERAS:
+        key = f"observation.images.{camera}"
+        config.input_features[key] = PolicyFeature(FeatureType.VISUAL, (3, camera_size, camera_size))
+    return SmolVLAPolicy.from_pretrained(backbone_dir, config=config)
+
+
 def pretrain_grounding(
     backbone_dir: str | Path,
     steps: int = 1500,
@@ -320,8 +342,7 @@ def pretrain_grounding(
         which its head's query scores the target's image token highest, and the mean distance in pixels
         between the pooled position and the target, before and after (unprefixed: third-person camera).
     """
-    from lerobot.configs import FeatureType, PolicyFeature, PreTrainedConfig
-    from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
+    from lerobot.configs import PreTrainedConfig
     from tqdm import tqdm
     from transformers import AutoTokenizer
 
@@ -336,17 +357,11 @@ def pretrain_grounding(
     backbone_dir = Path(backbone_dir)
     vlm_dir = backbone_dir / VLM_SUBDIR
     torch.manual_seed(seed)
-    config = PreTrainedConfig.from_pretrained(backbone_dir)
-    config.vlm_model_name = str(vlm_dir.resolve())
-    config.freeze_vision_encoder = False  # the whole VLM learns, vision tower included
-    config.train_expert_only = False
+    declared = dict(PreTrainedConfig.from_pretrained(backbone_dir).input_features)
+    # The whole VLM learns, vision tower included.
+    policy = _load_with_both_cameras(backbone_dir, freeze_vision_encoder=False, train_expert_only=False)
+    config = policy.config
     camera_size = config.resize_imgs_with_padding[0]
-    # Grounding sees both simulator cameras, whichever the checkpoint declares (restored when saving).
-    declared = dict(config.input_features)
-    for camera in CAMERAS:
-        key = f"observation.images.{camera}"
-        config.input_features[key] = PolicyFeature(FeatureType.VISUAL, (3, camera_size, camera_size))
-    policy = SmolVLAPolicy.from_pretrained(backbone_dir, config=config)
     tokenizer = AutoTokenizer.from_pretrained(vlm_dir)
     vlm = policy.model.vlm_with_expert.vlm
     text_config = vlm.config.text_config
@@ -507,8 +522,6 @@ def pointing(backbone_dir: str | Path, examples: dict) -> dict[str, tuple[np.nda
         Per camera: (found, visible), bool arrays (examples,): whether the head's best-scored image token
         is the target's, and whether the target lies inside that camera's image.
     """
-    from lerobot.configs import FeatureType, PolicyFeature, PreTrainedConfig
-    from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
     from safetensors.torch import load_file
     from transformers import AutoTokenizer
 
@@ -522,14 +535,9 @@ def pointing(backbone_dir: str | Path, examples: dict) -> dict[str, tuple[np.nda
             "`make-tiny-backbone --grounding-steps N`), found no such file"
         )
     saved = load_file(str(heads_path))
-    config = PreTrainedConfig.from_pretrained(backbone_dir)
-    config.vlm_model_name = str((backbone_dir / VLM_SUBDIR).resolve())
+    policy = _load_with_both_cameras(backbone_dir).eval()
+    config = policy.config
     camera_size = config.resize_imgs_with_padding[0]
-    # The cameras in the order `pretrain_grounding` read them (declared ones first, then the others).
-    for camera in CAMERAS:
-        key = f"observation.images.{camera}"
-        config.input_features[key] = PolicyFeature(FeatureType.VISUAL, (3, camera_size, camera_size))
-    policy = SmolVLAPolicy.from_pretrained(backbone_dir, config=config).eval()
     text_config = policy.model.vlm_with_expert.vlm.config.text_config
     cameras = [key.removeprefix("observation.images.") for key in config.image_features]
     state_stats = (saved["state_mean"], saved["state_std"]) if "state_mean" in saved else None
