@@ -201,14 +201,15 @@ class ExpertReadHead(nn.Module):
         return scores, self.position(pooled.flatten(1))
 
 
-def _last_layer_keys_values(policy, batch: dict) -> tuple[Tensor, Tensor, Tensor]:
+def prefix_keys_values(policy, batch: dict) -> tuple[list[tuple[Tensor, Tensor]], int, int]:
     """SmolVLA's prefix (cameras, command, state) through its VLM, as the inference prefill runs it.
 
     Returns:
-        The last layer's cached keys and values (B, heads, cameras * tokens, head_dim) at the image
-        tokens, camera after camera in `policy.config.image_features` order: exactly what the expert's
-        last cross-attention layer reads there; and the state token's key and value there, concatenated
-        over heads (B, 2 * heads * head_dim).
+        Every VLM layer's cached (keys, values), each (B, heads, prefix tokens, head_dim), what the
+        expert's layer of that index attends to; the number of image tokens per camera; and the number of
+        cameras (SmolVLA's `prepare_images` images, empty cameras included). The prefix
+        is [camera 1 tokens, camera 2 tokens, ..., command tokens, state] (SmolVLA's `embed_prefix`
+        without image special tokens, its default), cameras in `policy.config.image_features` order.
     """
     from lerobot.policies.smolvla.modeling_smolvla import make_att_2d_masks
 
@@ -224,13 +225,24 @@ def _last_layer_keys_values(policy, batch: dict) -> tuple[Tensor, Tensor, Tensor
         inputs_embeds=[prefix, None],
         use_cache=True,
     )
-    # The prefix is [camera 1 tokens, camera 2 tokens, command tokens, state] (SmolVLA's `embed_prefix`
-    # without image special tokens, its default).
-    image_tokens = len(images) * model.vlm_with_expert.embed_image(images[0][:1]).shape[1]
-    last = cache.layers[len(cache.layers) - 1]
+    per_camera = model.vlm_with_expert.embed_image(images[0][:1]).shape[1]
+    return [(layer.keys, layer.values) for layer in cache.layers], per_camera, len(images)
+
+
+def _last_layer_keys_values(policy, batch: dict) -> tuple[Tensor, Tensor, Tensor]:
+    """The last VLM layer's cache of the prefix (`prefix_keys_values`) where grounding reads it.
+
+    Returns:
+        The last layer's cached keys and values (B, heads, cameras * tokens, head_dim) at the image
+        tokens, camera after camera: exactly what the expert's last cross-attention layer reads there;
+        and the state token's key and value there, concatenated over heads (B, 2 * heads * head_dim).
+    """
+    layers, per_camera, cameras = prefix_keys_values(policy, batch)
+    keys, values = layers[-1]
+    image_tokens = cameras * per_camera
     # The state is the prefix's last token.
-    state_key_value = torch.cat([last.keys[:, :, -1].flatten(1), last.values[:, :, -1].flatten(1)], dim=1)
-    return last.keys[:, :, :image_tokens], last.values[:, :, :image_tokens], state_key_value
+    state_key_value = torch.cat([keys[:, :, -1].flatten(1), values[:, :, -1].flatten(1)], dim=1)
+    return keys[:, :, :image_tokens], values[:, :, :image_tokens], state_key_value
 
 
 def _to_policy_batch(

@@ -77,8 +77,8 @@ SCALES: dict[str, Scale] = {
     # pretraining steps) took 84 min and left every policy below 15%; the backbone is now `cpu` with a
     # VLM grounded where the expert reads it, and more demonstrations (docs/reproduce.md,
     # "Learnability": 62-74% of new tabletop scenes, three training seeds, after these 1500 grounding steps
-    # (both cameras, real states) and 2000 pretraining steps, on the seed-0 backbone; 34% on the seed-1
-    # one, row 45). Not yet rerun or resized to the 2-hour budget with these settings.
+    # (both cameras, real states) and 2000 pretraining steps, on the seed-0 backbone; 32-38% on seeds
+    # 1-3, rows 45-46). Not yet rerun or resized to the 2-hour budget with these settings.
     "small": Scale(
         name="small",
         vision_episodes=400,

@@ -1,0 +1,56 @@
+"""Draws docs/backbone_seeds.png from docs/backbone_seeds.json: success per backbone seed and recipe.
+
+Usage: python docs/plot_backbone_seeds.py docs/backbone_seeds.json docs/backbone_seeds.png
+
+The JSON holds {"setting": str, "recipes": {recipe: {backbone seed: [successes, episodes]}}}; each bar is
+one `lerobot-eval` on 50 new scenes with its 95% Wilson interval.
+"""
+
+import json
+import math
+import sys
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+
+def wilson(successes: int, episodes: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a success rate, in percent."""
+    p = successes / episodes
+    centre = (p + z * z / (2 * episodes)) / (1 + z * z / episodes)
+    half = z * math.sqrt(p * (1 - p) / episodes + z * z / (4 * episodes**2)) / (1 + z * z / episodes)
+    return 100 * (centre - half), 100 * (centre + half)
+
+
+def main(source: str, target: str) -> None:
+    data = json.loads(open(source).read())
+    recipes = data["recipes"]
+    seeds = sorted({seed for runs in recipes.values() for seed in runs}, key=int)
+    width = 0.8 / len(recipes)
+    figure, axis = plt.subplots(figsize=(7.5, 4.2))
+    for index, (recipe, runs) in enumerate(recipes.items()):
+        xs, rates, errors = [], [], [[], []]
+        for position, seed in enumerate(seeds):
+            if seed not in runs:
+                continue
+            successes, episodes = runs[seed]
+            rate = 100 * successes / episodes
+            low, high = wilson(successes, episodes)
+            xs.append(position + (index - (len(recipes) - 1) / 2) * width)
+            rates.append(rate)
+            errors[0].append(rate - low)
+            errors[1].append(high - rate)
+        axis.bar(xs, rates, width, yerr=errors, capsize=3, label=recipe)
+    axis.axhline(80, color="gray", ls="--", lw=0.8)
+    axis.set_xticks(range(len(seeds)), [f"backbone seed {seed}" for seed in seeds])
+    axis.set(ylabel="success, % of 50 new scenes", ylim=(0, 100))
+    axis.set_title(data["setting"], fontsize=8)
+    axis.legend(fontsize=8, loc="upper right")
+    figure.tight_layout()
+    figure.savefig(target, dpi=110)
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:3])
