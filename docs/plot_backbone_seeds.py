@@ -7,7 +7,6 @@ one `lerobot-eval` on 50 new scenes with its 95% Wilson interval.
 """
 
 import json
-import math
 import sys
 
 import matplotlib
@@ -15,13 +14,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-
-def wilson(successes: int, episodes: int, z: float = 1.96) -> tuple[float, float]:
-    """95% Wilson score interval of a success rate, in percent."""
-    p = successes / episodes
-    centre = (p + z * z / (2 * episodes)) / (1 + z * z / episodes)
-    half = z * math.sqrt(p * (1 - p) / episodes + z * z / (4 * episodes**2)) / (1 + z * z / episodes)
-    return 100 * (centre - half), 100 * (centre + half)
+from lerobot_fuse.recipes.results import wilson_interval  # noqa: E402
 
 
 def main(source: str, target: str) -> None:
@@ -37,7 +30,7 @@ def main(source: str, target: str) -> None:
                 continue
             successes, episodes = runs[seed]
             rate = 100 * successes / episodes
-            low, high = wilson(successes, episodes)
+            low, high = (100 * bound for bound in wilson_interval(successes, episodes))
             xs.append(position + (index - (len(recipes) - 1) / 2) * width)
             rates.append(rate)
             errors[0].append(rate - low)
