@@ -1,5 +1,6 @@
 """`lerobot-fuse input-probe`: the loss with one input swapped between frames."""
 
+import pytest
 import torch
 
 from lerobot_fuse.input_probe import derangement, probe_inputs, swap_group
@@ -48,3 +49,25 @@ def test_probe_is_deterministic_and_swapping_the_state_changes_the_loss(
         groups=("cameras", "camera:primary"),
     )
     assert alone["camera:primary"] == alone["cameras"] != alone["recorded"]
+
+
+def test_probe_reads_the_action_loss_unless_asked_for_the_total(
+    make_policy, table_path, dataset_root, tmp_path
+):
+    # A FuSe policy's total loss adds contrastive and generative terms that depend on the command by
+    # construction; the default probe must report the behaviour-cloning part alone.
+    policy, preprocessor, postprocessor = make_policy(language_table_path=table_path)
+    checkpoint = tmp_path / "ckpt"
+    for part in (policy, preprocessor, postprocessor):
+        part.save_pretrained(checkpoint)
+    groups = ("task",)
+    action = probe_inputs(checkpoint, dataset_root, "local/fuse_tiny", num_frames=8, seed=1, groups=groups)
+    total = probe_inputs(
+        checkpoint, dataset_root, "local/fuse_tiny", num_frames=8, seed=1, groups=groups, loss="total"
+    )
+    assert policy.config.beta > 0 and policy.config.lambda_ > 0
+    # The auxiliary losses are positive, so the total exceeds the action loss as recorded and swapped.
+    assert total["recorded"] > action["recorded"] + 1e-3
+    assert total["task"] > action["task"] + 1e-3
+    with pytest.raises(ValueError, match="loss: expected one of"):
+        probe_inputs(checkpoint, dataset_root, "local/fuse_tiny", num_frames=8, seed=1, loss="bc")

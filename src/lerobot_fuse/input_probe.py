@@ -7,6 +7,8 @@ relies on raises the loss when swapped; one it ignores leaves the loss unchanged
 the grounding signal: its gap stays near zero for a policy that does not read the instruction.
 
 Works for any LeRobot policy whose `forward` returns the training loss (FuSe and plain SmolVLA alike).
+By default the loss is the action (behaviour-cloning) loss: FuSe's auxiliary losses read the command by
+construction, so with them in, a task gap would not say whether the actions depend on it.
 """
 
 from __future__ import annotations
@@ -26,6 +28,11 @@ GROUP_PREFIXES: dict[str, tuple[str, ...]] = {
     "audio": ("observation.audio.",),
 }
 CAMERA_PREFIX = "observation.images."
+
+
+# FuSe's forward logs its behaviour-cloning part under this key.
+ACTION_LOSS_KEY = "loss_bc"
+PROBE_LOSSES = ("action", "total")
 
 
 def _seed_all(seed: int) -> None:
@@ -82,6 +89,7 @@ def probe_inputs(
     seed: int = 0,
     device: str = "cpu",
     groups: tuple[str, ...] | None = None,
+    loss: str = "action",
 ) -> dict[str, float]:
     """Loss of a checkpoint on data set frames as recorded and with each input group swapped.
 
@@ -94,6 +102,11 @@ def probe_inputs(
         device: Torch device.
         groups: Input groups to swap (keys of `GROUP_PREFIXES`, or "camera:<name>" for one camera);
             None: every group the batch has and, with several cameras, each camera alone.
+        loss: "action": the behaviour-cloning loss alone (FuSe's ``loss_bc``; a policy without one
+            reports its training loss, which for plain SmolVLA is that loss); "total": the training
+            loss, auxiliary losses included. FuSe's contrastive and generative losses depend on the
+            command by construction, so their share of a "total" task gap says nothing about what the
+            actions read.
 
     Returns:
         {"recorded": loss, "<group>": loss with that group swapped, ...}.
@@ -104,6 +117,9 @@ def probe_inputs(
 
     from lerobot_fuse.policy.loading import load_policy_and_processors
     from lerobot_fuse.sensor_files import load_frame
+
+    if loss not in PROBE_LOSSES:
+        raise ValueError(f"loss: expected one of {PROBE_LOSSES}, found {loss!r}")
 
     # Eval mode: no dropout; the loss path is the one of training.
     policy, preprocessor, _ = load_policy_and_processors(policy_path, device)
@@ -127,8 +143,10 @@ def probe_inputs(
         for generator, state in zip(generators, states, strict=True):
             generator.setstate(state)
         with torch.no_grad():
-            loss, _ = policy.forward(preprocessor(dict(batch)))
-        return float(loss)
+            total, info = policy.forward(preprocessor(dict(batch)))
+        if loss == "action" and ACTION_LOSS_KEY in info:
+            return float(info[ACTION_LOSS_KEY])
+        return float(total)
 
     results = {"recorded": loss_of(raw)}
     names = list(groups or GROUP_PREFIXES)
@@ -154,7 +172,14 @@ def _run(args: argparse.Namespace) -> int:
     if unknown:
         raise SystemExit(f"--groups: expected names from {sorted(GROUP_PREFIXES)}, found {sorted(unknown)}")
     results = probe_inputs(
-        args.policy_path, args.dataset_root, args.repo_id, args.frames, args.seed, args.device, groups
+        args.policy_path,
+        args.dataset_root,
+        args.repo_id,
+        args.frames,
+        args.seed,
+        args.device,
+        groups,
+        args.loss,
     )
     recorded = results["recorded"]
     print(f"{'input swapped':<16}{'loss':>10}{'gap':>10}")
@@ -179,5 +204,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--groups", default="", help=f"comma-separated subset of {','.join(GROUP_PREFIXES)}, or camera:<name>"
     )
     parser.add_argument("--device", default="cpu")
+    parser.add_argument(
+        "--loss",
+        choices=PROBE_LOSSES,
+        default="action",
+        help="action: the behaviour-cloning loss alone (default); total: with FuSe's auxiliary losses",
+    )
     parser.add_argument("--json", default="", help="also write the results to this JSON file")
     parser.set_defaults(func=_run)
