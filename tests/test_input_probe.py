@@ -26,13 +26,19 @@ def test_swap_group_reorders_only_the_group():
     assert torch.equal(state[:, 0], torch.tensor([1.0, 2.0, 0.0]))
 
 
-def test_probe_is_deterministic_and_swapping_the_state_changes_the_loss(
-    make_policy, table_path, dataset_root, tmp_path
-):
+def _saved_policy(make_policy, table_path, tmp_path):
+    """A tiny FuSe policy and the directory its policy and processors were saved to."""
     policy, preprocessor, postprocessor = make_policy(language_table_path=table_path)
     checkpoint = tmp_path / "ckpt"
     for part in (policy, preprocessor, postprocessor):
         part.save_pretrained(checkpoint)
+    return policy, checkpoint
+
+
+def test_probe_is_deterministic_and_swapping_the_state_changes_the_loss(
+    make_policy, table_path, dataset_root, tmp_path
+):
+    policy, checkpoint = _saved_policy(make_policy, table_path, tmp_path)
     first = probe_inputs(checkpoint, dataset_root, "local/fuse_tiny", num_frames=8, seed=1)
     second = probe_inputs(checkpoint, dataset_root, "local/fuse_tiny", num_frames=8, seed=1)
     assert first == second
@@ -56,10 +62,7 @@ def test_probe_reads_the_action_loss_unless_asked_for_the_total(
 ):
     # A FuSe policy's total loss adds contrastive and generative terms that depend on the command by
     # construction; the default probe must report the behaviour-cloning part alone.
-    policy, preprocessor, postprocessor = make_policy(language_table_path=table_path)
-    checkpoint = tmp_path / "ckpt"
-    for part in (policy, preprocessor, postprocessor):
-        part.save_pretrained(checkpoint)
+    policy, checkpoint = _saved_policy(make_policy, table_path, tmp_path)
     groups = ("task",)
     action = probe_inputs(checkpoint, dataset_root, "local/fuse_tiny", num_frames=8, seed=1, groups=groups)
     total = probe_inputs(
