@@ -101,7 +101,13 @@ def test_state_readout_without_real_state_is_refused(cpu_backbone):
 
 
 @pytest.mark.parametrize(
-    "options", [{}, {"dot_product": True}, {"real_state": False, "state_readout_weight": 0.0}]
+    "options",
+    [
+        {},
+        {"dot_product": True},
+        {"real_state": False, "state_readout_weight": 0.0},
+        {"target_readout_weight": 1.0},
+    ],
 )
 def test_grounding_pretraining_changes_the_vlm_and_smolvla_loads_it(cpu_backbone, tmp_path, options):
     import shutil
@@ -119,7 +125,9 @@ def test_grounding_pretraining_changes_the_vlm_and_smolvla_loads_it(cpu_backbone
     )
     after = load_file(directory / VLM_SUBDIR / "model.safetensors")
     metrics = {"accuracy_before", "accuracy_after", "pixel_error_before", "pixel_error_after"}
-    assert set(result) == metrics | {f"wrist_{m}" for m in metrics} | {"seconds"}
+    target_metrics = {"target_readout_cm_before", "target_readout_cm_after"}
+    expected = metrics | {f"wrist_{m}" for m in metrics} | {"seconds"}
+    assert set(result) == expected | (target_metrics if options.get("target_readout_weight") else set())
     assert 0.0 <= result["accuracy_after"] <= 1.0 and 0.0 <= result["wrist_accuracy_after"] <= 1.0
     changed = [k for k in before if not torch.equal(before[k], after[k])]
     assert changed, "grounding pretraining did not change the VLM"
@@ -138,6 +146,7 @@ def test_grounding_pretraining_changes_the_vlm_and_smolvla_loads_it(cpu_backbone
     heads = load_file(directory / HEADS_FILE)
     assert {"heads.primary.query", "heads.wrist.query", "state_readout.weight"} <= set(heads)
     assert ("state_mean" in heads) == options.get("real_state", True)
+    assert ("target_readout.weight" in heads) == bool(options.get("target_readout_weight"))
     # Reloaded, they point as pretrain_grounding measured on its own held-out scenes (seed + 1).
     found = pointing(directory, grounding_examples(np.random.default_rng(1), 8, 64))
     hits, visible = found["primary"]
@@ -145,6 +154,40 @@ def test_grounding_pretraining_changes_the_vlm_and_smolvla_loads_it(cpu_backbone
     hits, visible = found["wrist"]
     if visible.any():  # the wrist camera may see none of 8 targets
         assert hits[visible].mean() == pytest.approx(result["wrist_accuracy_after"])
+
+
+def test_target_readout_is_saved_as_measured_and_negative_weights_are_refused(cpu_backbone, tmp_path):
+    import shutil
+
+    from transformers import AutoTokenizer
+
+    from lerobot_fuse.vlm_grounding import _last_layer_keys_values, _load_with_both_cameras, _to_policy_batch
+
+    with pytest.raises(ValueError, match="target_readout_weight=-1"):
+        pretrain_grounding(cpu_backbone, steps=1, target_readout_weight=-1.0, progress=False)
+    directory = tmp_path / "grounded"
+    shutil.copytree(cpu_backbone, directory)
+    result = pretrain_grounding(
+        directory, steps=2, batch_size=4, eval_examples=8, progress=False, target_readout_weight=1.0
+    )
+    # The saved read-out on the saved VLM gives the error measured on the held-out scenes (seed + 1).
+    heads = load_file(directory / HEADS_FILE)
+    # As grounding reads them: both cameras, the declared one first.
+    policy = _load_with_both_cameras(directory).eval()
+    examples = grounding_examples(np.random.default_rng(1), 8, 64)
+    batch = _to_policy_batch(
+        examples,
+        AutoTokenizer.from_pretrained(directory / VLM_SUBDIR),
+        policy.config.max_state_dim,
+        policy.config.tokenizer_max_length,
+        (heads["state_mean"], heads["state_std"]),
+    )
+    with torch.no_grad():
+        _, _, state_key_value = _last_layer_keys_values(policy, batch)
+    read = state_key_value @ heads["target_readout.weight"].T + heads["target_readout.bias"]
+    error_cm = float((read - torch.from_numpy(examples["target"])).norm(dim=1).mean()) * TABLE_HALF * 100
+    assert error_cm == pytest.approx(result["target_readout_cm_after"], rel=1e-4)
+    assert result["target_readout_cm_before"] != pytest.approx(result["target_readout_cm_after"])
 
 
 def test_grounding_reads_the_keys_and_values_the_expert_reads_in_its_last_layer(cpu_backbone):

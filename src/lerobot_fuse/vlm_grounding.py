@@ -61,6 +61,7 @@ APPROACH_SHARE = 0.5  # examples with the gripper low over the target
 # so pointing can later be checked on any scene (e.g. the evaluation scenes a policy failed).
 HEADS_FILE = "grounding_heads.safetensors"
 STATE_READ_DIMS = 3  # the state read-out asks for the gripper's x, y, z (the state's first three entries)
+TARGET_READ_DIMS = 2  # the target read-out asks for the target's table x, y
 
 
 def grounding_examples(rng: np.random.Generator, count: int, camera_size: int = 64) -> dict:
@@ -272,7 +273,7 @@ def _to_policy_batch(
     batch["tokens"] = encoded["input_ids"]
     batch["token_mask"] = encoded["attention_mask"].bool()
     for key, value in examples.items():
-        if key.startswith(("target_pixel.", "target_visible.")):
+        if key == "target" or key.startswith(("target_pixel.", "target_visible.")):
             batch[key] = torch.from_numpy(value)
     return batch
 
@@ -322,6 +323,7 @@ def pretrain_grounding(
     dot_product: bool = False,
     real_state: bool = True,
     state_readout_weight: float = 1.0,
+    target_readout_weight: float = 0.0,
 ) -> dict[str, float]:
     """Grounding-pretrains the VLM of a `make-tiny-backbone` checkpoint in place.
 
@@ -344,6 +346,11 @@ def pretrain_grounding(
         state_readout_weight: Weight of a regression asking that the gripper's x, y, z be linearly
             readable from the state token's last-layer key and value, where the expert reads it (0: off;
             not measured apart from `real_state`).
+        target_readout_weight: Weight of a regression asking that the target's table x, y be linearly
+            readable from the same state token key and value (0: off). SmolVLA's state token attends to
+            the cameras and the command before it, so the VLM can pool the target's position there, one
+            token the expert already reads (an expert that steered by the wrist camera alone stayed at
+            chance whenever that camera did not see the target: docs/reproduce.md row 50).
 
     The VLM and the backbone checkpoint are rewritten in place; the heads, the state read-out and the
     grounding scenes' state statistics are written to `HEADS_FILE` beside them.
@@ -352,7 +359,9 @@ def pretrain_grounding(
         {"accuracy_before", "accuracy_after", "pixel_error_before", "pixel_error_after", the same four
         prefixed "wrist_", "seconds"}: on held-out scenes where the camera sees the target, the share in
         which its head's query scores the target's image token highest, and the mean distance in pixels
-        between the pooled position and the target, before and after (unprefixed: third-person camera).
+        between the pooled position and the target, before and after (unprefixed: third-person camera);
+        with `target_readout_weight` > 0 also "target_readout_cm_before" / "_after", the mean distance
+        between the target and its position read at the state token, on all held-out scenes.
     """
     from lerobot.configs import PreTrainedConfig
     from tqdm import tqdm
@@ -360,6 +369,11 @@ def pretrain_grounding(
 
     from lerobot_fuse.backbones.tiny_backbone import VLM_SUBDIR
 
+    if target_readout_weight < 0 or state_readout_weight < 0:
+        raise ValueError(
+            "pretrain_grounding: read-out weights must be >= 0, found "
+            f"state_readout_weight={state_readout_weight}, target_readout_weight={target_readout_weight}"
+        )
     if state_readout_weight > 0 and not real_state:
         raise ValueError(
             "pretrain_grounding: state_readout_weight > 0 needs real_state=True (a zero state has nothing "
@@ -388,10 +402,14 @@ def pretrain_grounding(
     )
     if config.add_image_special_tokens:
         raise ValueError("pretrain_grounding: expected SmolVLA's default add_image_special_tokens=False")
-    state_readout = nn.Linear(2 * text_config.num_key_value_heads * text_config.head_dim, STATE_READ_DIMS)
+    state_width = 2 * text_config.num_key_value_heads * text_config.head_dim
+    state_readout = nn.Linear(state_width, STATE_READ_DIMS)
+    target_readout = nn.Linear(state_width, TARGET_READ_DIMS)
     trained = list(vlm.parameters()) + list(heads.parameters())
     if state_readout_weight > 0:
         trained += list(state_readout.parameters())
+    if target_readout_weight > 0:
+        trained += list(target_readout.parameters())
     optimizer = torch.optim.AdamW(trained, lr=lr, weight_decay=0.01)
     warmup = max(1, steps // 20)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
@@ -446,7 +464,7 @@ def pretrain_grounding(
         position = nn.functional.mse_loss(camera_out["position"][visible], camera_out["target"][visible])
         return pointing, position + camera_out["own_error"]
 
-    def evaluate() -> dict[str, tuple[float, float]]:
+    def evaluate() -> dict[str, tuple[float, float] | float]:
         """Per camera: pointing accuracy and pooled-position error in pixels, where the target is seen."""
         policy.eval()
         with torch.no_grad():
@@ -459,6 +477,9 @@ def pretrain_grounding(
             found = camera_out["scores"].mean(1).argmax(1) == camera_out["labels"]
             error = ((camera_out["position"] - camera_out["target"]) * camera_size / 2).norm(dim=1)
             metrics[camera] = (float(found[visible].float().mean()), float(error[visible].mean()))
+        with torch.no_grad():
+            target_error = (target_readout(out["state"]) - eval_batch["target"]).norm(dim=1)
+        metrics["target_readout_cm"] = float(target_error.mean()) * TABLE_HALF * 100
         return metrics
 
     before = evaluate()
@@ -481,6 +502,10 @@ def pretrain_grounding(
             loss = loss + state_readout_weight * nn.functional.mse_loss(
                 read_state, batch["observation.state"][:, :STATE_READ_DIMS]
             )
+        if target_readout_weight > 0:
+            loss = loss + target_readout_weight * nn.functional.mse_loss(
+                target_readout(out["state"]), batch["target"]
+            )
         optimizer.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(trained, 1.0)
@@ -499,10 +524,15 @@ def pretrain_grounding(
 
     kept = {f"heads.{k}": v for k, v in heads.state_dict().items()}
     kept.update({f"state_readout.{k}": v for k, v in state_readout.state_dict().items()})
+    if target_readout_weight > 0:
+        kept.update({f"target_readout.{k}": v for k, v in target_readout.state_dict().items()})
     if state_stats is not None:
         kept["state_mean"], kept["state_std"] = state_stats
     save_file({k: v.detach().contiguous() for k, v in kept.items()}, str(backbone_dir / HEADS_FILE))
     result = {"seconds": time.perf_counter() - start}
+    if target_readout_weight > 0:
+        result["target_readout_cm_before"] = before["target_readout_cm"]
+        result["target_readout_cm_after"] = after["target_readout_cm"]
     for camera in cameras:
         # The third-person camera keeps the unprefixed names (the first grounding runs had only it).
         prefix = "" if camera == "primary" else f"{camera}_"
