@@ -55,6 +55,9 @@ def test_probe_is_deterministic_and_swapping_the_state_changes_the_loss(
         groups=("cameras", "camera:primary"),
     )
     assert alone["camera:primary"] == alone["cameras"] != alone["recorded"]
+    # No groups: the recorded loss alone (an empty tuple once meant every group).
+    recorded = probe_inputs(checkpoint, dataset_root, "local/fuse_tiny", num_frames=8, seed=1, groups=())
+    assert recorded == {"recorded": first["recorded"]}
 
 
 def test_probe_reads_the_action_loss_unless_asked_for_the_total(

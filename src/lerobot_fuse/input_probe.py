@@ -101,7 +101,8 @@ def probe_inputs(
         seed: Seed of the frame draw, the derangement and everything random in the loss.
         device: Torch device.
         groups: Input groups to swap (keys of `GROUP_PREFIXES`, or "camera:<name>" for one camera);
-            None: every group the batch has and, with several cameras, each camera alone.
+            None: every group the batch has and, with several cameras, each camera alone; empty: none
+            (the recorded loss alone).
         loss: "action": the behaviour-cloning loss alone (FuSe's ``loss_bc``; a policy without one
             reports its training loss, which for plain SmolVLA is that loss); "total": the training
             loss, auxiliary losses included. FuSe's contrastive and generative losses depend on the
@@ -149,7 +150,7 @@ def probe_inputs(
         return float(total)
 
     results = {"recorded": loss_of(raw)}
-    names = list(groups or GROUP_PREFIXES)
+    names = list(GROUP_PREFIXES) if groups is None else list(groups)
     cameras = [
         k.removeprefix(CAMERA_PREFIX) for k in raw if k.startswith(CAMERA_PREFIX) and "_is_pad" not in k
     ]
