@@ -350,7 +350,9 @@ def pretrain_grounding(
             readable from the same state token key and value (0: off). SmolVLA's state token attends to
             the cameras and the command before it, so the VLM can pool the target's position there, one
             token the expert already reads (an expert that steered by the wrist camera alone stayed at
-            chance whenever that camera did not see the target: docs/reproduce.md row 50).
+            chance whenever that camera did not see the target: docs/reproduce.md row 50). Measured at
+            weight 1 on one backbone seed (row 54): read to 7.5 cm on held-out scenes, and the policy on
+            it did worse (24% against 34%), so it stays off.
 
     The VLM and the backbone checkpoint are rewritten in place; the heads, the state read-out and the
     grounding scenes' state statistics are written to `HEADS_FILE` beside them.
