@@ -101,13 +101,7 @@ def test_state_readout_without_real_state_is_refused(cpu_backbone):
 
 
 @pytest.mark.parametrize(
-    "options",
-    [
-        {},
-        {"dot_product": True},
-        {"real_state": False, "state_readout_weight": 0.0},
-        {"target_readout_weight": 1.0},
-    ],
+    "options", [{}, {"dot_product": True}, {"real_state": False, "state_readout_weight": 0.0}]
 )
 def test_grounding_pretraining_changes_the_vlm_and_smolvla_loads_it(cpu_backbone, tmp_path, options):
     import shutil
@@ -125,9 +119,7 @@ def test_grounding_pretraining_changes_the_vlm_and_smolvla_loads_it(cpu_backbone
     )
     after = load_file(directory / VLM_SUBDIR / "model.safetensors")
     metrics = {"accuracy_before", "accuracy_after", "pixel_error_before", "pixel_error_after"}
-    target_metrics = {"target_readout_cm_before", "target_readout_cm_after"}
-    expected = metrics | {f"wrist_{m}" for m in metrics} | {"seconds"}
-    assert set(result) == expected | (target_metrics if options.get("target_readout_weight") else set())
+    assert set(result) == metrics | {f"wrist_{m}" for m in metrics} | {"seconds"}
     assert 0.0 <= result["accuracy_after"] <= 1.0 and 0.0 <= result["wrist_accuracy_after"] <= 1.0
     changed = [k for k in before if not torch.equal(before[k], after[k])]
     assert changed, "grounding pretraining did not change the VLM"
@@ -146,7 +138,7 @@ def test_grounding_pretraining_changes_the_vlm_and_smolvla_loads_it(cpu_backbone
     heads = load_file(directory / HEADS_FILE)
     assert {"heads.primary.query", "heads.wrist.query", "state_readout.weight"} <= set(heads)
     assert ("state_mean" in heads) == options.get("real_state", True)
-    assert ("target_readout.weight" in heads) == bool(options.get("target_readout_weight"))
+    assert "target_readout.weight" not in heads  # off by default
     # Reloaded, they point as pretrain_grounding measured on its own held-out scenes (seed + 1).
     found = pointing(directory, grounding_examples(np.random.default_rng(1), 8, 64))
     hits, visible = found["primary"]
@@ -170,6 +162,7 @@ def test_target_readout_is_saved_as_measured_and_negative_weights_are_refused(cp
     result = pretrain_grounding(
         directory, steps=2, batch_size=4, eval_examples=8, progress=False, target_readout_weight=1.0
     )
+    assert {"target_readout_cm_before", "target_readout_cm_after"} <= set(result)
     # The saved read-out on the saved VLM gives the error measured on the held-out scenes (seed + 1).
     heads = load_file(directory / HEADS_FILE)
     # As grounding reads them: both cameras, the declared one first.

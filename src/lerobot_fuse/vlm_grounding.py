@@ -479,9 +479,10 @@ def pretrain_grounding(
             found = camera_out["scores"].mean(1).argmax(1) == camera_out["labels"]
             error = ((camera_out["position"] - camera_out["target"]) * camera_size / 2).norm(dim=1)
             metrics[camera] = (float(found[visible].float().mean()), float(error[visible].mean()))
-        with torch.no_grad():
-            target_error = (target_readout(out["state"]) - eval_batch["target"]).norm(dim=1)
-        metrics["target_readout_cm"] = float(target_error.mean()) * TABLE_HALF * 100
+        if target_readout_weight > 0:
+            with torch.no_grad():
+                target_error = (target_readout(out["state"]) - eval_batch["target"]).norm(dim=1)
+            metrics["target_readout_cm"] = float(target_error.mean()) * TABLE_HALF * 100
         return metrics
 
     before = evaluate()
