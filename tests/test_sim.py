@@ -514,6 +514,50 @@ def test_privileged_target_probe_appends_the_target_position_to_the_state(task):
     assert plain_obs["agent_pos"].shape == (7,)
 
 
+def test_noisy_privileged_target_keeps_the_scene_and_errs_as_configured():
+    exact = FuseSimEnv(task="tabletop", sensors="vision", privileged_target=True)
+    held = FuseSimEnv(
+        task="tabletop", sensors="vision", privileged_target=True, privileged_target_offset=0.04
+    )
+    jitter = FuseSimEnv(
+        task="tabletop", sensors="vision", privileged_target=True, privileged_target_jitter=0.03
+    )
+    action = np.zeros(7, np.float32)
+    action[0] = 0.02
+    offsets, jitter_errors = [], []
+    for seed in range(40):
+        observations = [env.reset(seed=seed)[0] for env in (exact, held, jitter)]
+        per_step_offsets = []
+        for _ in range(3):
+            # The same scene and motion; only the target's x, y differ.
+            for obs in observations[1:]:
+                np.testing.assert_array_equal(obs["agent_pos"][:7], observations[0]["agent_pos"][:7])
+                assert obs["agent_pos"][9] == observations[0]["agent_pos"][9]
+            per_step_offsets.append(observations[1]["agent_pos"][7:9] - observations[0]["agent_pos"][7:9])
+            jitter_errors.append(observations[2]["agent_pos"][7:9] - observations[0]["agent_pos"][7:9])
+            observations = [env.step(action)[0] for env in (exact, held, jitter)]
+        # The offset is held for the whole episode.
+        np.testing.assert_allclose(per_step_offsets[1], per_step_offsets[0], atol=1e-6)
+        np.testing.assert_allclose(per_step_offsets[2], per_step_offsets[0], atol=1e-6)
+        offsets.append(per_step_offsets[0])
+    offsets, jitter_errors = np.array(offsets), np.array(jitter_errors)
+    assert 0.025 < offsets.std() < 0.06, offsets.std()
+    assert 0.02 < jitter_errors.std() < 0.04, jitter_errors.std()
+    # Jitter is drawn afresh each frame: consecutive errors of one episode differ.
+    assert np.abs(np.diff(jitter_errors.reshape(40, 3, 2), axis=1)).min() > 0
+    # The same seed gives the same errors (evaluation scenes are repeatable).
+    first = held.reset(seed=3)[0]["agent_pos"][7:9] - exact.reset(seed=3)[0]["agent_pos"][7:9]
+    np.testing.assert_allclose(first, offsets[3], atol=1e-6)
+
+
+@pytest.mark.parametrize("key", ["privileged_target_offset", "privileged_target_jitter"])
+def test_privileged_target_error_needs_the_probe_and_a_non_negative_size(key):
+    with pytest.raises(ValueError, match=f"{key}.*privileged_target=True"):
+        FuseSimEnv(task="tabletop", sensors="vision", **{key: 0.01})
+    with pytest.raises(ValueError, match=f"{key}.*>= 0.*-0.01"):
+        FuseSimEnv(task="tabletop", sensors="vision", privileged_target=True, **{key: -0.01})
+
+
 def test_wrist_pixel_of_an_object_shows_its_colour_and_moves_with_the_gripper():
     from lerobot_fuse.sim.objects import COLORS
 

@@ -29,6 +29,20 @@ def _add_env_arguments(parser: argparse.ArgumentParser) -> None:
         help="diagnostic probe: append the target's x, y, z to the state (never for the recipes)",
     )
     parser.add_argument(
+        "--privileged-target-offset",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="with --privileged-target: std (m) of an error on the target's x, y drawn once per episode",
+    )
+    parser.add_argument(
+        "--privileged-target-jitter",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="with --privileged-target: std (m) of an error on the target's x, y drawn at every frame",
+    )
+    parser.add_argument(
         "--start-spread",
         type=float,
         nargs="+",
@@ -49,6 +63,8 @@ def _env_kwargs(args: argparse.Namespace) -> dict:
         "sample_rate": args.sample_rate,
         "shuffle_button_sounds": args.shuffle_button_sounds,
         "privileged_target": args.privileged_target,
+        "privileged_target_offset": args.privileged_target_offset,
+        "privileged_target_jitter": args.privileged_target_jitter,
         **({"start_spread": tuple(args.start_spread)} if args.start_spread else {}),
     }
 

@@ -85,6 +85,13 @@ class FuseSimEnv(gym.Env):
         privileged_target: A diagnostic probe, never for the recipes: append the target's x, y, z to
             the state (10 values), so a policy need not find the target by perception or language.
             If a policy learns with it and not without, perception and grounding are what fail.
+        privileged_target_offset: With `privileged_target`: standard deviation (metres) of an error
+            added to the target's x and y, drawn once per episode (an estimate that is wrong the same
+            way all episode). 0: exact.
+        privileged_target_jitter: With `privileged_target`: standard deviation (metres) of a further
+            error on x and y drawn afresh at every observation (an estimate that jitters). 0: none.
+            Both errors come from their own generator seeded by `reset`'s seed, so the scenes and the
+            rest of the episode are exactly those of the exact probe.
         start_spread: Half-width (metres) of the uniform box around `HOME` the fingertips start in,
             one number or one per axis (x, y, z). Wider starts make demonstrations arrive at each object
             from many directions; evaluation keeps the default.
@@ -111,6 +118,8 @@ class FuseSimEnv(gym.Env):
         episode_length: int | None = None,
         render_mode: str | None = "rgb_array",
         privileged_target: bool = False,
+        privileged_target_offset: float = 0.0,
+        privileged_target_jitter: float = 0.0,
         start_spread: float | tuple[float, float, float] = DEFAULT_START_SPREAD,
     ) -> None:
         for key, value, choices in (
@@ -129,6 +138,16 @@ class FuseSimEnv(gym.Env):
             raise ValueError(
                 f"FuseSimEnv: 'start_spread' must be one or three finite numbers >= 0, found {start_spread!r}"
             )
+        for key, value in (
+            ("privileged_target_offset", privileged_target_offset),
+            ("privileged_target_jitter", privileged_target_jitter),
+        ):
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(
+                    f"FuseSimEnv: '{key}' must be a finite number >= 0 (metres), found {value!r}"
+                )
+            if value > 0 and not privileged_target:
+                raise ValueError(f"FuseSimEnv: '{key}'={value} needs privileged_target=True")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"FuseSimEnv: 'render_mode' must be 'rgb_array' or None, found {render_mode!r}")
         if sample_rate % FPS:
@@ -152,6 +171,11 @@ class FuseSimEnv(gym.Env):
         self.render_mode = render_mode
         self.sample_rate = int(sample_rate)
         self.privileged_target = bool(privileged_target)
+        self.privileged_target_offset = float(privileged_target_offset)
+        self.privileged_target_jitter = float(privileged_target_jitter)
+        # Separate from `np_random`, so a noisy probe sees exactly the exact probe's scenes.
+        self._target_error_rng = np.random.default_rng()
+        self._target_offset = np.zeros(2, np.float32)
         self.start_spread = spread.copy()
 
         self.cameras = SceneRenderer(camera_height, camera_width)
@@ -215,6 +239,11 @@ class FuseSimEnv(gym.Env):
         """
         super().reset(seed=seed)
         rng = self.np_random
+        if seed is not None:
+            self._target_error_rng = np.random.default_rng([seed, 0x7A26])
+        self._target_offset = self._target_error_rng.normal(0.0, self.privileged_target_offset, 2).astype(
+            np.float32
+        )
         self.scene = sample_scene(
             self.task_name,
             rng,
@@ -423,11 +452,16 @@ class FuseSimEnv(gym.Env):
     def state(self) -> np.ndarray:
         """Proprioception: fingertip x, y, z, roll, pitch, yaw, gripper opening (float32 (7,)).
 
-        With the `privileged_target` probe, the target's position follows (float32 (10,)).
+        With the `privileged_target` probe, the target's position follows (float32 (10,)), with the
+        probe's offset and jitter on x and y when they are set.
         """
         parts = [self.position, self.rpy, [self.opening]]
         if self.privileged_target:
-            parts.append(self.target_position())
+            estimate = self.target_position().copy()
+            estimate[:2] += self._target_offset
+            if self.privileged_target_jitter > 0:
+                estimate[:2] += self._target_error_rng.normal(0.0, self.privileged_target_jitter, 2)
+            parts.append(estimate)
         return np.concatenate(parts).astype(np.float32)
 
     def _observe(self) -> dict[str, Any]:

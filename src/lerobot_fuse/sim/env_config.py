@@ -111,6 +111,8 @@ class FuseSimEnvConfig(EnvConfig):
         has_mic: Whether the microphone is present.
         linger_steps: Steps an episode continues after its outcome is decided.
         privileged_target: Diagnostic probe only: the state also holds the target's position.
+        privileged_target_offset: Probe only: std (metres) of a per-episode error on the target's x, y.
+        privileged_target_jitter: Probe only: std (metres) of a per-observation error on the target's x, y.
         start_spread: Half-width (metres) of the box around home the fingertips start in, per axis.
     """
 
@@ -131,6 +133,8 @@ class FuseSimEnvConfig(EnvConfig):
     has_mic: bool = True
     linger_steps: int = 2
     privileged_target: bool = False
+    privileged_target_offset: float = 0.0
+    privileged_target_jitter: float = 0.0
     start_spread: list[float] = field(default_factory=lambda: [DEFAULT_START_SPREAD] * 3)
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
@@ -194,6 +198,8 @@ class FuseSimEnvConfig(EnvConfig):
             "has_mic": self.has_mic,
             "linger_steps": self.linger_steps,
             "privileged_target": self.privileged_target,
+            "privileged_target_offset": self.privileged_target_offset,
+            "privileged_target_jitter": self.privileged_target_jitter,
             "start_spread": tuple(self.start_spread),
             "episode_length": self.episode_length or None,
         }
