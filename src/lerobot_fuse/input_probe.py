@@ -28,6 +28,7 @@ GROUP_PREFIXES: dict[str, tuple[str, ...]] = {
     "audio": ("observation.audio.",),
 }
 CAMERA_PREFIX = "observation.images."
+STATE_KEY = "observation.state"
 
 
 # FuSe's forward logs its behaviour-cloning part under this key.
@@ -70,6 +71,50 @@ def swap_group(batch: dict, prefixes: tuple[str, ...], permutation: list[int]) -
     return swapped
 
 
+def parse_state_slice(name: str) -> tuple[int, int] | None:
+    """(start, end) of a "state:START:END" group name, None for any other name.
+
+    Raises:
+        ValueError: When the name starts with "state:" but is not two integers with 0 <= START < END.
+    """
+    if not name.startswith("state:"):
+        return None
+    parts = name.split(":")[1:]
+    try:
+        start, end = (int(part) for part in parts)
+    except ValueError:
+        start = end = -1
+    if len(parts) != 2 or not 0 <= start < end:
+        raise ValueError(f"input probe: expected 'state:START:END' with 0 <= START < END, found {name!r}")
+    return start, end
+
+
+def swap_state_slice(batch: dict, start: int, end: int, permutation: list[int]) -> dict:
+    """A copy of `batch` whose state dimensions [start, end) are reordered by `permutation`, the rest kept.
+
+    Swapping a slice tells whether a policy reads some of its state (a probe's target position, say)
+    apart from the rest (the gripper's own position).
+
+    Raises:
+        KeyError: When the batch has no state.
+        ValueError: When the slice runs past the state's last dimension.
+    """
+    import torch
+
+    if STATE_KEY not in batch:
+        raise KeyError(f"input probe: no '{STATE_KEY}' in the batch; keys: {sorted(batch)}")
+    state = batch[STATE_KEY]
+    if end > state.shape[-1]:
+        raise ValueError(
+            f"input probe: 'state:{start}:{end}' runs past '{STATE_KEY}', which has {state.shape[-1]} dimensions"
+        )
+    swapped = dict(batch)
+    mixed = state.clone()
+    mixed[..., start:end] = state[torch.as_tensor(permutation)][..., start:end]
+    swapped[STATE_KEY] = mixed
+    return swapped
+
+
 def derangement(n: int, episodes: list[int], seed: int) -> list[int]:
     """A permutation of range(n) sending every frame to a frame of another episode where possible."""
     rng = random.Random(seed)
@@ -100,8 +145,8 @@ def probe_inputs(
         num_frames: Frames in the batch, drawn uniformly without replacement.
         seed: Seed of the frame draw, the derangement and everything random in the loss.
         device: Torch device.
-        groups: Input groups to swap (keys of `GROUP_PREFIXES`, or "camera:<name>" for one camera);
-            None: every group the batch has and, with several cameras, each camera alone; empty: none
+        groups: Input groups to swap (keys of `GROUP_PREFIXES`, "camera:<name>" for one camera, or
+            "state:START:END" for the state's dimensions START to END - 1 alone); None: every group the batch has and, with several cameras, each camera alone; empty: none
             (the recorded loss alone).
         loss: "action": the behaviour-cloning loss alone (FuSe's ``loss_bc``; a policy without one
             reports its training loss, which for plain SmolVLA is that loss); "total": the training
@@ -158,6 +203,10 @@ def probe_inputs(
         # Which camera the policy leans on (a wrist camera for the final approach, say).
         names += [f"camera:{camera}" for camera in cameras]
     for name in names:
+        state_slice = parse_state_slice(name)
+        if state_slice is not None:
+            results[name] = loss_of(swap_state_slice(raw, *state_slice, permutation))
+            continue
         prefixes = (
             (CAMERA_PREFIX + name[len("camera:") :],) if name.startswith("camera:") else GROUP_PREFIXES[name]
         )
@@ -169,7 +218,12 @@ def probe_inputs(
 
 def _run(args: argparse.Namespace) -> int:
     groups = tuple(g for g in args.groups.split(",") if g) if args.groups else None
-    unknown = {g for g in groups or () if g not in GROUP_PREFIXES and not g.startswith("camera:")}
+    unknown = {g for g in groups or () if g not in GROUP_PREFIXES and not g.startswith(("camera:", "state:"))}
+    for group in groups or ():
+        try:
+            parse_state_slice(group)
+        except ValueError as error:
+            raise SystemExit(f"--groups: {error}") from None
     if unknown:
         raise SystemExit(f"--groups: expected names from {sorted(GROUP_PREFIXES)}, found {sorted(unknown)}")
     results = probe_inputs(
@@ -202,7 +256,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--frames", type=int, default=64, help="frames in the probe batch (default 64)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
-        "--groups", default="", help=f"comma-separated subset of {','.join(GROUP_PREFIXES)}, or camera:<name>"
+        "--groups",
+        default="",
+        help=f"comma-separated subset of {','.join(GROUP_PREFIXES)}, camera:<name> or state:START:END",
     )
     parser.add_argument("--device", default="cpu")
     parser.add_argument(
