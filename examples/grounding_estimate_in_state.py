@@ -9,9 +9,9 @@ the pooled position (2 numbers) and the peak attention weight (1) into the paddi
 evaluation alike. It is the non-privileged counterpart of the `privileged_target` probe and is kept out of
 the recipes: it patches `SmolVLAPolicy.prepare_state` for the process it runs in.
 
-`--hold first` gives every frame the estimate of its episode's first frame (training: looked up by
-`episode_index`, computed once per episode before training; evaluation: computed at the first chunk after
-`reset` and kept), the test of whether an estimate that stays put is read where a jittering one was not.
+`--hold first` gives every frame the estimate of its episode's first frame (data set batches: looked up by
+`episode_index`, computed once per episode before the first step; evaluation: computed at the first chunk
+after `reset` and kept), the test of whether an estimate that stays put is read where a jittering one was not.
 
 Usage (the flags after `--` are lerobot-train's or lerobot-eval's own; the VLM must stay frozen):
     python examples/grounding_estimate_in_state.py train --backbone bb --hold first -- \\
@@ -124,14 +124,41 @@ def _first_frame_estimates(estimator: GroundingEstimator, policy, dataset_root: 
     return estimates
 
 
-def install(backbone_dir: Path, cameras: list[str], hold: str, dataset: tuple[str, str] | None) -> None:
-    """Patches `SmolVLAPolicy.prepare_state` (and `reset`) to write the estimate into the state."""
+def install(
+    backbone_dir: Path,
+    cameras: list[str],
+    hold: str,
+    dataset: tuple[str, str] | None,
+    stats_path: Path | None = None,
+) -> None:
+    """Patches `SmolVLAPolicy.prepare_state` (and `reset`) to write the estimate into the state.
+
+    With `stats_path`, the estimate is standardised like the rest of the state: with the mean and std
+    stored there, or, where the file does not exist yet, with those of the data set's first-frame
+    estimates, which are then written to it (train first, evaluate with the same file).
+    """
     from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
 
     estimator = GroundingEstimator(backbone_dir, cameras)
     original_prepare_state = SmolVLAPolicy.prepare_state
     original_reset = SmolVLAPolicy.reset
     first_frames: dict = {}
+    stats: dict = {}
+
+    def standardise(estimate: Tensor) -> Tensor:
+        if stats_path is None:
+            return estimate
+        if not stats:
+            if stats_path.is_file():
+                stats.update(torch.load(stats_path))
+            else:
+                if not first_frames:
+                    raise FileNotFoundError(f"--stats: {stats_path} does not exist; train with it first")
+                values = torch.stack(list(first_frames.values()))
+                stats.update(mean=values.mean(0), std=values.std(0).clamp_min(1e-3))
+                stats_path.parent.mkdir(parents=True, exist_ok=True)
+                torch.save(stats, stats_path)
+        return (estimate - stats["mean"]) / stats["std"]
 
     def prepare_state(self, batch):
         state = original_prepare_state(self, batch).clone()
@@ -140,7 +167,8 @@ def install(backbone_dir: Path, cameras: list[str], hold: str, dataset: tuple[st
             raise ValueError(
                 f"the estimate needs {ESTIMATE_OFFSET + width} state entries, has {state.shape[1]}"
             )
-        if hold == "first" and self.training:
+        # Data set batches (training, `input-probe`) name their episode; simulator observations do not.
+        if hold == "first" and "episode_index" in batch:
             if not first_frames:
                 if dataset is None:
                     raise ValueError("--hold first in training needs the data set (--dataset.root/repo_id)")
@@ -153,7 +181,7 @@ def install(backbone_dir: Path, cameras: list[str], hold: str, dataset: tuple[st
             estimate = self._held_estimate
         else:
             estimate = estimator(self, batch, state)
-        state[:, ESTIMATE_OFFSET : ESTIMATE_OFFSET + width] = estimate.to(state)
+        state[:, ESTIMATE_OFFSET : ESTIMATE_OFFSET + width] = standardise(estimate).to(state)
         return state
 
     def reset(self):
@@ -177,13 +205,14 @@ def main() -> None:
     parser.add_argument("--backbone", required=True, type=Path, help="grounded make-tiny-backbone dir")
     parser.add_argument("--hold", choices=["none", "first"], default="none")
     parser.add_argument("--cameras", nargs="+", default=["primary", "wrist"])
+    parser.add_argument("--stats", type=Path, default=None, help="standardise the estimate (see install)")
     if "--" not in sys.argv:
         parser.error("expected '--' before lerobot-train's or lerobot-eval's own flags")
     split = sys.argv.index("--")
     args = parser.parse_args(sys.argv[1:split])
     forwarded = sys.argv[split + 1 :]
     root, repo_id = _flag(forwarded, "--dataset.root"), _flag(forwarded, "--dataset.repo_id")
-    install(args.backbone, args.cameras, args.hold, (root, repo_id) if root and repo_id else None)
+    install(args.backbone, args.cameras, args.hold, (root, repo_id) if root and repo_id else None, args.stats)
     sys.argv = [f"lerobot-{args.mode}", *forwarded]
     if args.mode == "train":
         from lerobot.scripts.lerobot_train import main as run
