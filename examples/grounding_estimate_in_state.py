@@ -44,6 +44,7 @@ class GroundingEstimator:
         self.saved = load_file(str(backbone_dir / HEADS_FILE))
         self.cameras = cameras
         self.heads: dict | None = None
+        self.per_camera: int | None = None
 
     def _build_heads(self, policy) -> None:
         from lerobot_fuse.vlm_grounding import ExpertReadHead
@@ -64,26 +65,19 @@ class GroundingEstimator:
     @torch.no_grad()
     def __call__(self, policy, batch: dict, state: Tensor) -> Tensor:
         """(B, cameras * 3): each camera's pooled target position and peak attention weight."""
-        from lerobot.policies.smolvla.modeling_smolvla import make_att_2d_masks
+        from lerobot_fuse.vlm_grounding import prefix_cache
 
         if self.heads is None:
             self._build_heads(policy)
-        model = policy.model
         images, img_masks = policy.prepare_images(batch)
         tokens, token_mask = (
             batch["observation.language.tokens"],
             batch["observation.language.attention_mask"],
         )
-        prefix, pad_masks, att_masks = model.embed_prefix(images, img_masks, tokens, token_mask, state=state)
-        _, cache = model.vlm_with_expert.forward(
-            attention_mask=make_att_2d_masks(pad_masks, att_masks),
-            position_ids=torch.cumsum(pad_masks, dim=1) - 1,
-            past_key_values=None,
-            inputs_embeds=[prefix, None],
-            use_cache=True,
-        )
-        keys, values = cache.layers[-1].keys, cache.layers[-1].values
-        per_camera = model.vlm_with_expert.embed_image(images[0][:1]).shape[1]
+        keys, values = prefix_cache(policy, images, img_masks, tokens, token_mask, state)[-1]
+        if self.per_camera is None:  # image tokens per camera: fixed by the checkpoint, found once
+            self.per_camera = policy.model.vlm_with_expert.embed_image(images[0][:1]).shape[1]
+        per_camera = self.per_camera
         declared = [key.removeprefix("observation.images.") for key in policy.config.image_features]
         parts = []
         for camera in self.cameras:

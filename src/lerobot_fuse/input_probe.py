@@ -106,7 +106,8 @@ def swap_state_slice(batch: dict, start: int, end: int, permutation: list[int]) 
     state = batch[STATE_KEY]
     if end > state.shape[-1]:
         raise ValueError(
-            f"input probe: 'state:{start}:{end}' runs past '{STATE_KEY}', which has {state.shape[-1]} dimensions"
+            f"input probe: 'state:{start}:{end}' runs past '{STATE_KEY}', "
+            f"which has {state.shape[-1]} dimensions"
         )
     swapped = dict(batch)
     mixed = state.clone()
@@ -146,8 +147,9 @@ def probe_inputs(
         seed: Seed of the frame draw, the derangement and everything random in the loss.
         device: Torch device.
         groups: Input groups to swap (keys of `GROUP_PREFIXES`, "camera:<name>" for one camera, or
-            "state:START:END" for the state's dimensions START to END - 1 alone); None: every group the batch has and, with several cameras, each camera alone; empty: none
-            (the recorded loss alone).
+            "state:START:END" for the state's dimensions START to END - 1 alone); None: every group
+            the batch has and, with several cameras, each camera alone; empty: none (the recorded loss
+            alone).
         loss: "action": the behaviour-cloning loss alone (FuSe's ``loss_bc``; a policy without one
             reports its training loss, which for plain SmolVLA is that loss); "total": the training
             loss, auxiliary losses included. FuSe's contrastive and generative losses depend on the

@@ -212,12 +212,24 @@ def prefix_keys_values(policy, batch: dict) -> tuple[list[tuple[Tensor, Tensor]]
         is [camera 1 tokens, camera 2 tokens, ..., command tokens, state] (SmolVLA's `embed_prefix`
         without image special tokens, its default), cameras in `policy.config.image_features` order.
     """
+    images, img_masks = policy.prepare_images(batch)
+    state = policy.prepare_state(batch)
+    layers = prefix_cache(policy, images, img_masks, batch["tokens"], batch["token_mask"], state)
+    per_camera = policy.model.vlm_with_expert.embed_image(images[0][:1]).shape[1]
+    return layers, per_camera, len(images)
+
+
+def prefix_cache(
+    policy, images: list[Tensor], img_masks: list[Tensor], tokens: Tensor, token_mask: Tensor, state: Tensor
+) -> list[tuple[Tensor, Tensor]]:
+    """Every VLM layer's cached (keys, values) of SmolVLA's prefix, from already prepared inputs.
+
+    The prefill of `prefix_keys_values` for callers that prepare the images and state themselves (the
+    experiment wrapper `examples/grounding_estimate_in_state.py` runs it inside `prepare_state`).
+    """
     from lerobot.policies.smolvla.modeling_smolvla import make_att_2d_masks
 
     model = policy.model
-    images, img_masks = policy.prepare_images(batch)
-    state = policy.prepare_state(batch)
-    tokens, token_mask = batch["tokens"], batch["token_mask"]
     prefix, pad_masks, att_masks = model.embed_prefix(images, img_masks, tokens, token_mask, state=state)
     _, cache = model.vlm_with_expert.forward(
         attention_mask=make_att_2d_masks(pad_masks, att_masks),
@@ -226,8 +238,7 @@ def prefix_keys_values(policy, batch: dict) -> tuple[list[tuple[Tensor, Tensor]]
         inputs_embeds=[prefix, None],
         use_cache=True,
     )
-    per_camera = model.vlm_with_expert.embed_image(images[0][:1]).shape[1]
-    return [(layer.keys, layer.values) for layer in cache.layers], per_camera, len(images)
+    return [(layer.keys, layer.values) for layer in cache.layers]
 
 
 def _last_layer_keys_values(policy, batch: dict) -> tuple[Tensor, Tensor, Tensor]:
