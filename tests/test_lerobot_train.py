@@ -1,9 +1,14 @@
 """LeRobot's own `lerobot-train` on a tiny multisensor data set: train, resume, finetune, load, act."""
 
+import contextlib
 import json
 import os
+import shutil
+import signal
 import subprocess
 import sys
+import time
+import warnings
 from pathlib import Path
 
 import pytest
@@ -21,6 +26,32 @@ def run_train(args: list[str]) -> str:
     output = result.stdout + result.stderr
     assert result.returncode == 0, output[-4000:]
     return output
+
+
+def run_process_group(command: list[str], env: dict[str, str], timeout: float) -> tuple[int | None, str]:
+    """Runs `command` in a session of its own and returns its exit code and output.
+
+    On timeout every process of the session (torchrun's workers too) gets SIGABRT first, so that each
+    Python process prints where it is stuck (`PYTHONFAULTHANDLER`), then SIGKILL; the exit code is then
+    None and the output holds those stacks.
+    """
+    env = {**env, "PYTHONFAULTHANDLER": "1"}
+    with subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, start_new_session=True
+    ) as process:
+        try:
+            output, _ = process.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGABRT)
+            try:
+                output, _ = process.communicate(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(process.pid, signal.SIGKILL)
+                output, _ = process.communicate()
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(process.pid, signal.SIGKILL)  # a worker that outlived torchrun's agent
+            return None, output
+    return process.returncode, output
 
 
 def two_step_args(
@@ -170,6 +201,21 @@ def test_describe_command_matches_the_policy(trained_run, dataset_root):
     assert bad.returncode != 0 and "sensors must be a non-empty subset" in bad.stderr
 
 
+def test_a_hung_run_is_stopped_with_every_process_stack():
+    # A parent and the child it started both sleep past the timeout, as torchrun and a stuck worker would.
+    child = "import time\ntime.sleep(120)"
+    parent = (
+        f"import subprocess, sys, time\nsubprocess.Popen([sys.executable, '-c', {child!r}])\ntime.sleep(120)"
+    )
+    started = time.monotonic()
+    returncode, output = run_process_group([sys.executable, "-c", parent], dict(os.environ), timeout=5)
+    assert returncode is None
+    assert time.monotonic() - started < 60
+    assert output.count("Fatal Python error: Aborted") == 2, output
+    # Each process's stack names the line it sleeps on: the parent's third, the child's second.
+    assert 'File "<string>", line 3' in output and 'File "<string>", line 2' in output, output
+
+
 def test_two_process_cpu_training_with_torchrun(backbone_dir, dataset_root, tmp_path):
     # torchrun starts two lerobot-train processes; LeRobot's Accelerator joins them over gloo on CPU.
     out = tmp_path / "ddp"
@@ -182,11 +228,16 @@ def test_two_process_cpu_training_with_torchrun(backbone_dir, dataset_root, tmp_
     }
     torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2"]
     args = two_step_args(backbone_dir, dataset_root, out)
-    result = subprocess.run(
-        [*torchrun, LEROBOT_TRAIN, *args], capture_output=True, text=True, env=env, timeout=400
-    )
-    output = result.stdout + result.stderr
-    assert result.returncode == 0, output[-4000:]
+    # A 2-step run takes 10-60 s here. Once (2026-12-18 CI) a run hung until the timeout and could not be
+    # made to hang again in 40 runs; a hung attempt is reported with every process's stack and retried
+    # once, so that a second hang fails and a single one is still seen.
+    returncode, output = run_process_group([*torchrun, LEROBOT_TRAIN, *args], env, timeout=240)
+    if returncode is None:
+        warnings.warn(f"torchrun hung for 240 s and is retried; its stacks:\n{output[-6000:]}", stacklevel=1)
+        shutil.rmtree(out, ignore_errors=True)
+        returncode, output = run_process_group([*torchrun, LEROBOT_TRAIN, *args], env, timeout=240)
+    assert returncode is not None, f"torchrun hung twice; the stacks of the second hang:\n{output[-6000:]}"
+    assert returncode == 0, output[-4000:]
     assert "Effective batch size: 2 x 2 = 4" in output, output[-4000:]
     assert "loss_contrastive:" in output
     assert (out / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
