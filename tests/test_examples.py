@@ -102,3 +102,34 @@ def test_two_stage_example_writes_its_episode_records(checkpoint, tmp_path, caps
     assert result["n_episodes"] == 1 and episode["steps"] == 3
     assert episode["expected_sound"] in {"whistling", "rap", "barking", "piano", "metal", "squeaking"}
     assert "full task" in capsys.readouterr().out
+
+
+def test_bag_outcomes_counts_how_each_episode_ends(checkpoint, tmp_path):
+    example = load_example("bag_outcomes")
+    out = tmp_path / "bag.json"
+    argv = [str(checkpoint), "--episodes", "2", "--episode-length", "4", "--json", str(out)]
+    assert example.main(argv) == 0
+    result = json.loads(out.read_text())
+    records, summary = result["records"], result["summary"]
+    assert [r["seed"] for r in records] == [1000, 1001]
+    for record in records:
+        assert record["steps"] <= 4 and 0 <= record["closes"] <= record["steps"]
+        # An episode ends one way: success, a wrong lift, or the time limit.
+        assert record["success"] + record["wrong_lift"] + record["timed_out"] <= 1
+    assert summary["episodes"] == 2
+    assert summary["timed_out"] == sum(r["timed_out"] for r in records)
+
+
+def test_bag_outcomes_summary_counts_lifts_of_the_named_object():
+    summarise = load_example("bag_outcomes").summarise
+    record = {"success": False, "wrong_lift": False, "touched_target": False, "timed_out": True, "closes": 3}
+    records = [
+        {**record, "success": True, "timed_out": False, "touched_target": True},
+        {**record, "wrong_lift": True, "timed_out": False},
+        {**record, "wrong_lift": True, "timed_out": False},
+        record,
+    ]
+    summary = summarise(records)
+    assert (summary["successes"], summary["wrong_lifts"], summary["timed_out"]) == (1, 2, 1)
+    assert summary["right_when_lifting"] == 1 / 3 and summary["closes_per_episode"] == 3.0
+    assert summarise([record])["right_when_lifting"] is None

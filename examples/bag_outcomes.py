@@ -1,0 +1,100 @@
+"""How a bag policy ends its episodes: replays a checkpoint on `lerobot-eval`'s bag scenes.
+
+`lerobot-eval`'s success rate does not tell a policy that lifts the wrong object from one that keeps
+squeezing pockets and never commits. For each episode (seeds `--seed`, `--seed + 1`, ... as
+`lerobot-eval --seed` uses them) this records whether it succeeded, lifted another object (the episode
+ends there), touched the target, ran out of time, and how often the gripper closed. "Right when lifting"
+(successes over successes plus wrong lifts) near one in three means the lift does not depend on what the
+fingers feel; near 1, the policy lifts only the named object. The policy's own sampling noise differs
+from `lerobot-eval`'s, so its success rate differs by run noise.
+
+Usage:
+    python examples/bag_outcomes.py CHECKPOINT [--episodes 20] [--seed 1000] [--sensors all|vision]
+        [--episode-length N] [--json OUT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import torch
+
+from lerobot_fuse.policy.loading import load_policy_and_processors
+from lerobot_fuse.recipes.evaluation import _policy_input
+from lerobot_fuse.sim.env import FuseSimEnv
+from lerobot_fuse.sim.env_config import FuseSimEnvConfig
+
+
+def replay(
+    checkpoint: str, episodes: int, seed: int, sensors: str = "all", episode_length: int | None = None
+) -> list[dict]:
+    """One record per episode: success, wrong object lifted, target touched, timed out, gripper closes."""
+    policy, preprocessor, postprocessor = load_policy_and_processors(checkpoint)
+    env = FuseSimEnv(task="bag", sensors=sensors, episode_length=episode_length)
+    env_preprocessor, env_postprocessor = FuseSimEnvConfig(task="bag", sensors=sensors).get_env_processors()
+    records = []
+    for episode in range(episodes):
+        observation, info = env.reset(seed=seed + episode)
+        policy.reset()
+        closes, was_open, steps, terminated, truncated = 0, True, 0, False, False
+        while not (terminated or truncated):
+            batch = _policy_input(observation, env_preprocessor, preprocessor, env.scene.instruction)
+            with torch.no_grad():
+                action = env_postprocessor({"action": postprocessor(policy.select_action(batch))})["action"]
+            action = action[0].numpy().astype(np.float32)
+            is_open = bool(action[6] >= 0.5)
+            closes += int(was_open and not is_open)
+            was_open = is_open
+            observation, _, terminated, truncated, info = env.step(action)
+            steps += 1
+        records.append(
+            {
+                "seed": seed + episode,
+                "success": bool(info["is_success"]),
+                "wrong_lift": bool(info["is_wrong_target"]),
+                "touched_target": bool(info["touched_target"]),
+                "timed_out": bool(truncated and not terminated),
+                "closes": closes,
+                "steps": steps,
+            }
+        )
+    return records
+
+
+def summarise(records: list[dict]) -> dict:
+    """Counts over the episodes, and how often a lift was of the named object."""
+    successes = sum(r["success"] for r in records)
+    wrong = sum(r["wrong_lift"] for r in records)
+    return {
+        "episodes": len(records),
+        "successes": successes,
+        "wrong_lifts": wrong,
+        "touched_target": sum(r["touched_target"] for r in records),
+        "timed_out": sum(r["timed_out"] for r in records),
+        "closes_per_episode": float(np.mean([r["closes"] for r in records])) if records else 0.0,
+        "right_when_lifting": successes / (successes + wrong) if successes + wrong else None,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoint", help="a policy checkpoint directory (.../pretrained_model)")
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=1000)
+    parser.add_argument("--sensors", choices=("all", "vision"), default="all")
+    parser.add_argument("--episode-length", type=int, default=None, help="default: the task's 70 steps")
+    parser.add_argument("--json", default=None, help="also write the records and the summary here")
+    args = parser.parse_args(argv)
+    records = replay(args.checkpoint, args.episodes, args.seed, args.sensors, args.episode_length)
+    summary = summarise(records)
+    print(json.dumps(summary))
+    if args.json:
+        with open(args.json, "w") as handle:
+            json.dump({"summary": summary, "records": records}, handle, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
