@@ -338,6 +338,10 @@ def test_env_config_processor_maps_observations_onto_the_schema():
     vector_env.close()
     with pytest.raises(ValueError, match="'sensors' must be one of"):
         FuseSimEnvConfig(sensors="smell")
+    # The probes' extra state values reach the declared feature and the env (`--env.privileged_*`).
+    probed = FuseSimEnvConfig(task="bag", privileged_target=True, privileged_match=True)
+    assert env_to_policy_features(probed)["observation.state"].shape == (11,)
+    assert probed.gym_kwargs["privileged_match"] is True
 
 
 def test_record_writes_the_schema_losslessly_with_its_language_table(tmp_path):
@@ -548,6 +552,36 @@ def test_noisy_privileged_target_keeps_the_scene_and_errs_as_configured():
     # The same seed gives the same errors (evaluation scenes are repeatable).
     first = held.reset(seed=3)[0]["agent_pos"][7:9] - exact.reset(seed=3)[0]["agent_pos"][7:9]
     np.testing.assert_allclose(first, offsets[3], atol=1e-6)
+
+
+def test_privileged_match_probe_tells_what_the_fingers_touch_in_the_bag():
+    plain = FuseSimEnv(task="bag")
+    probe = FuseSimEnv(task="bag", privileged_match=True)
+    assert (
+        probe.state_dim == 8
+        and FuseSimEnv(task="bag", privileged_target=True, privileged_match=True).state_dim == 11
+    )
+    seen = set()
+    for seed in range(6):
+        plain_frames, probe_frames = _expert_trajectory(plain, seed), _expert_trajectory(probe, seed)
+        assert len(plain_frames) == len(probe_frames)
+        values = []
+        for a, b in zip(plain_frames, probe_frames, strict=True):
+            # The same episode: only the appended value is new.
+            np.testing.assert_array_equal(b["agent_pos"][:7], a["agent_pos"])
+            np.testing.assert_array_equal(b["tactile_left"], a["tactile_left"])
+            assert probe.observation_space["agent_pos"].contains(b["agent_pos"])
+            values.append(float(b["agent_pos"][7]))
+        # Nothing is touched at the start; the expert succeeds, so it squeezed the target last.
+        assert values[0] == 0.0 and values[-1] == 1.0
+        # 0 only while nothing is touched: the tactile image is then exactly its no-contact background.
+        for frame, value in zip(probe_frames, values, strict=True):
+            if value == 0.0:
+                np.testing.assert_array_equal(frame["tactile_left"], frame["tactile_left_background"])
+        seen.update(values)
+    # Over a few episodes the expert also squeezes a wrong pocket first.
+    assert seen == {-1.0, 0.0, 1.0}
+    assert FuseSimEnv(task="bag").reset(seed=0)[0]["agent_pos"].shape == (7,)
 
 
 @pytest.mark.parametrize("key", ["privileged_target_offset", "privileged_target_jitter"])

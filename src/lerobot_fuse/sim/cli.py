@@ -43,6 +43,12 @@ def _add_env_arguments(parser: argparse.ArgumentParser) -> None:
         help="with --privileged-target: std (m) of an error on the target's x, y drawn at every frame",
     )
     parser.add_argument(
+        "--privileged-match",
+        action="store_true",
+        help="diagnostic probe: append +1/-1/0 to the state while the fingers touch the target / another "
+        "object / nothing (never for the recipes)",
+    )
+    parser.add_argument(
         "--start-spread",
         type=float,
         nargs="+",
@@ -65,6 +71,7 @@ def _env_kwargs(args: argparse.Namespace) -> dict:
         "privileged_target": args.privileged_target,
         "privileged_target_offset": args.privileged_target_offset,
         "privileged_target_jitter": args.privileged_target_jitter,
+        "privileged_match": args.privileged_match,
         **({"start_spread": tuple(args.start_spread)} if args.start_spread else {}),
     }
 

@@ -92,6 +92,10 @@ class FuseSimEnv(gym.Env):
             error on x and y drawn afresh at every observation (an estimate that jitters). 0: none.
             Both errors come from their own generator seeded by `reset`'s seed, so the scenes and the
             rest of the episode are exactly those of the exact probe.
+        privileged_match: A diagnostic probe, never for the recipes: append one value to the state,
+            +1 while the object between the fingers is the named one, -1 while it is another, 0 while
+            they touch nothing, so a policy need not match touch to the instruction. If a bag policy
+            learns with it and not without, feeling and grounding are what fail, not the action path.
         start_spread: Half-width (metres) of the uniform box around `HOME` the fingertips start in,
             one number or one per axis (x, y, z). Wider starts make demonstrations arrive at each object
             from many directions; evaluation keeps the default.
@@ -120,6 +124,7 @@ class FuseSimEnv(gym.Env):
         privileged_target: bool = False,
         privileged_target_offset: float = 0.0,
         privileged_target_jitter: float = 0.0,
+        privileged_match: bool = False,
         start_spread: float | tuple[float, float, float] = DEFAULT_START_SPREAD,
     ) -> None:
         for key, value, choices in (
@@ -173,6 +178,7 @@ class FuseSimEnv(gym.Env):
         self.privileged_target = bool(privileged_target)
         self.privileged_target_offset = float(privileged_target_offset)
         self.privileged_target_jitter = float(privileged_target_jitter)
+        self.privileged_match = bool(privileged_match)
         # Separate from `np_random`, so a noisy probe sees exactly the exact probe's scenes.
         self._target_error_rng = np.random.default_rng()
         self._target_offset = np.zeros(2, np.float32)
@@ -187,10 +193,14 @@ class FuseSimEnv(gym.Env):
             "pixels": gym.spaces.Dict({"primary": camera_space, "wrist": camera_space}),
             "agent_pos": gym.spaces.Box(
                 np.concatenate(
-                    [WORKSPACE_LOW, [-np.pi] * 3, [0.0], WORKSPACE_LOW[: self.state_dim - 7]]
+                    [WORKSPACE_LOW, [-np.pi] * 3, [0.0]]
+                    + ([WORKSPACE_LOW] if self.privileged_target else [])
+                    + ([[-1.0]] if self.privileged_match else [])
                 ).astype(np.float32),
                 np.concatenate(
-                    [WORKSPACE_HIGH, [np.pi] * 3, [1.0], WORKSPACE_HIGH[: self.state_dim - 7]]
+                    [WORKSPACE_HIGH, [np.pi] * 3, [1.0]]
+                    + ([WORKSPACE_HIGH] if self.privileged_target else [])
+                    + ([[1.0]] if self.privileged_match else [])
                 ).astype(np.float32),
                 (self.state_dim,),
                 np.float32,
@@ -438,8 +448,8 @@ class FuseSimEnv(gym.Env):
 
     @property
     def state_dim(self) -> int:
-        """Length of `agent_pos`: 7, or 10 with the `privileged_target` probe."""
-        return STATE_DIM + (3 if self.privileged_target else 0)
+        """Length of `agent_pos`: 7, plus 3 with the `privileged_target` probe, plus 1 with `privileged_match`."""
+        return STATE_DIM + (3 if self.privileged_target else 0) + (1 if self.privileged_match else 0)
 
     def target_position(self) -> np.ndarray:
         """x, y, z of the target object's base or the target button's top (float32 (3,))."""
@@ -452,8 +462,9 @@ class FuseSimEnv(gym.Env):
     def state(self) -> np.ndarray:
         """Proprioception: fingertip x, y, z, roll, pitch, yaw, gripper opening (float32 (7,)).
 
-        With the `privileged_target` probe, the target's position follows (float32 (10,)), with the
-        probe's offset and jitter on x and y when they are set.
+        With the `privileged_target` probe, the target's position follows (3 more values), with the
+        probe's offset and jitter on x and y when they are set; with `privileged_match`, the match value
+        (`match_value`) comes last.
         """
         parts = [self.position, self.rpy, [self.opening]]
         if self.privileged_target:
@@ -462,7 +473,16 @@ class FuseSimEnv(gym.Env):
             if self.privileged_target_jitter > 0:
                 estimate[:2] += self._target_error_rng.normal(0.0, self.privileged_target_jitter, 2)
             parts.append(estimate)
+        if self.privileged_match:
+            parts.append([self.match_value()])
         return np.concatenate(parts).astype(np.float32)
+
+    def match_value(self) -> float:
+        """+1 if the object between the fingers is the target, -1 if it is another, 0 if there is none."""
+        if self.contact_object is None:
+            return 0.0
+        is_target = self.scene.target_kind == "object" and self.contact_object == self.scene.target_index
+        return 1.0 if is_target else -1.0
 
     def _observe(self) -> dict[str, Any]:
         primary, wrist = self.cameras.render(

@@ -113,6 +113,8 @@ class FuseSimEnvConfig(EnvConfig):
         privileged_target: Diagnostic probe only: the state also holds the target's position.
         privileged_target_offset: Probe only: std (metres) of a per-episode error on the target's x, y.
         privileged_target_jitter: Probe only: std (metres) of a per-observation error on the target's x, y.
+        privileged_match: Diagnostic probe only: the state ends with +1 / -1 / 0 while the fingers
+            touch the target / another object / nothing.
         start_spread: Half-width (metres) of the box around home the fingertips start in, per axis.
     """
 
@@ -135,6 +137,7 @@ class FuseSimEnvConfig(EnvConfig):
     privileged_target: bool = False
     privileged_target_offset: float = 0.0
     privileged_target_jitter: float = 0.0
+    privileged_match: bool = False
     start_spread: list[float] = field(default_factory=lambda: [DEFAULT_START_SPREAD] * 3)
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
@@ -147,7 +150,10 @@ class FuseSimEnvConfig(EnvConfig):
         self.features = {
             ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,)),
             "agent_pos": PolicyFeature(
-                type=FeatureType.STATE, shape=(STATE_DIM + (3 if self.privileged_target else 0),)
+                type=FeatureType.STATE,
+                shape=(
+                    STATE_DIM + (3 if self.privileged_target else 0) + (1 if self.privileged_match else 0),
+                ),
             ),
             "pixels/primary": PolicyFeature(type=FeatureType.VISUAL, shape=camera),
             "pixels/wrist": PolicyFeature(type=FeatureType.VISUAL, shape=camera),
@@ -200,6 +206,7 @@ class FuseSimEnvConfig(EnvConfig):
             "privileged_target": self.privileged_target,
             "privileged_target_offset": self.privileged_target_offset,
             "privileged_target_jitter": self.privileged_target_jitter,
+            "privileged_match": self.privileged_match,
             "start_spread": tuple(self.start_spread),
             "episode_length": self.episode_length or None,
         }

@@ -23,7 +23,7 @@ import numpy as np
 
 from lerobot_fuse.language import LANGUAGE_TABLE_PATH, NUM_COMMANDS, InstructionEntry, LanguageTable, rephrase
 from lerobot_fuse.sensor_files import SensorFiles, default_sensor_keys, split_features
-from lerobot_fuse.sim.env import ACTION_DIM, FPS, STATE_DIM, FuseSimEnv
+from lerobot_fuse.sim.env import ACTION_DIM, FPS, FuseSimEnv
 from lerobot_fuse.sim.env_config import AUDIO_KEYS, TACTILE_KEYS
 from lerobot_fuse.sim.expert import ScriptedExpert
 
@@ -64,7 +64,9 @@ def dataset_features(env: FuseSimEnv, vision_only: bool = False) -> dict[str, di
         "observation.state": {
             "dtype": "float32",
             "shape": (env.state_dim,),
-            "names": STATE_NAMES + [f"target_{axis}" for axis in "xyz"][: env.state_dim - STATE_DIM],
+            "names": STATE_NAMES
+            + ([f"target_{axis}" for axis in "xyz"] if env.privileged_target else [])
+            + (["touching_target"] if env.privileged_match else []),
         },
         "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": ACTION_NAMES},
     }
