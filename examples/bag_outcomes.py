@@ -10,7 +10,7 @@ from `lerobot-eval`'s, so its success rate differs by run noise.
 
 Usage:
     python examples/bag_outcomes.py CHECKPOINT [--episodes 20] [--seed 1000] [--sensors all|vision]
-        [--episode-length N] [--json OUT]
+        [--episode-length N] [--privileged-match] [--json OUT]
 """
 
 from __future__ import annotations
@@ -28,12 +28,22 @@ from lerobot_fuse.sim.env_config import FuseSimEnvConfig
 
 
 def replay(
-    checkpoint: str, episodes: int, seed: int, sensors: str = "all", episode_length: int | None = None
+    checkpoint: str,
+    episodes: int,
+    seed: int,
+    sensors: str = "all",
+    episode_length: int | None = None,
+    privileged_match: bool = False,
 ) -> list[dict]:
-    """One record per episode: success, wrong object lifted, target touched, timed out, gripper closes."""
+    """One record per episode: success, wrong object lifted, target touched, timed out, gripper closes.
+
+    `privileged_match` gives the policy the simulator's probe (for a policy trained on data recorded
+    with `sim record --privileged-match`).
+    """
     policy, preprocessor, postprocessor = load_policy_and_processors(checkpoint)
-    env = FuseSimEnv(task="bag", sensors=sensors, episode_length=episode_length)
-    env_preprocessor, env_postprocessor = FuseSimEnvConfig(task="bag", sensors=sensors).get_env_processors()
+    options = {"task": "bag", "sensors": sensors, "privileged_match": privileged_match}
+    env = FuseSimEnv(**options, episode_length=episode_length)
+    env_preprocessor, env_postprocessor = FuseSimEnvConfig(**options).get_env_processors()
     records = []
     for episode in range(episodes):
         observation, info = env.reset(seed=seed + episode)
@@ -85,9 +95,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=1000)
     parser.add_argument("--sensors", choices=("all", "vision"), default="all")
     parser.add_argument("--episode-length", type=int, default=None, help="default: the task's 70 steps")
+    parser.add_argument("--privileged-match", action="store_true", help="the simulator's touch-match probe")
     parser.add_argument("--json", default=None, help="also write the records and the summary here")
     args = parser.parse_args(argv)
-    records = replay(args.checkpoint, args.episodes, args.seed, args.sensors, args.episode_length)
+    records = replay(
+        args.checkpoint, args.episodes, args.seed, args.sensors, args.episode_length, args.privileged_match
+    )
     summary = summarise(records)
     print(json.dumps(summary))
     if args.json:

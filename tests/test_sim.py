@@ -209,6 +209,45 @@ def test_oracle_bag_camera_only_is_at_chance_and_touch_expert_succeeds():
     assert expert >= 0.95, f"touch expert {expert:.3f}"
 
 
+def _bag_search_trace(bag_search: str, episodes: int) -> tuple[int, list[list[float]], int]:
+    """Successes, the x of each squeeze per episode, and the frames open above a pocket already felt."""
+    env = FuseSimEnv(task="bag", camera_height=32, camera_width=32)
+    expert = ScriptedExpert(seed=0, bag_search=bag_search)
+    successes, squeezes, revisits = 0, [], 0
+    for seed in range(episodes):
+        observation, _ = env.reset(seed=seed)
+        expert.reset(env, seed=seed)
+        slots, felt, xs, done = env.scene.bag_slots(), set(), [], False
+        while not done:
+            action = expert.act(observation)
+            nearest = int(np.argmin(np.linalg.norm(slots - env.position[:2], axis=1)))
+            if action[6] < 0.5 and env.opening > 0.99:  # a squeeze starts at this pocket
+                xs.append(float(env.position[0]))
+                felt.add(nearest)
+            observation, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+            # Fully open within 1 cm above a pocket already felt: what an arrival there looks like.
+            here = np.linalg.norm(slots - env.position[:2], axis=1) < 0.01
+            revisits += int(env.opening > 0.99 and any(here[k] for k in felt) and env.held is None)
+        successes += bool(info["is_success"])
+        squeezes.append(xs)
+    return successes, squeezes, revisits
+
+
+def test_in_order_bag_search_feels_left_to_right_and_never_looks_like_an_arrival_when_leaving():
+    successes, squeezes, revisits = _bag_search_trace("in_order", 60)
+    assert successes >= 57
+    assert all(xs == sorted(xs) for xs in squeezes), squeezes
+    assert sum(len(xs) > 1 for xs in squeezes) > 15  # many episodes felt a wrong pocket first
+    assert revisits == 0
+    # The random search rises open above each wrong pocket: the frames a one-frame policy cannot tell
+    # from an arrival there.
+    _, random_squeezes, random_revisits = _bag_search_trace("random", 60)
+    assert random_revisits > 0 and any(xs != sorted(xs) for xs in random_squeezes)
+    with pytest.raises(ValueError, match="'bag_search' must be one of"):
+        ScriptedExpert(bag_search="spiral")
+
+
 def test_oracle_buttons_sound_only_instructions_expert_succeeds():
     env = FuseSimEnv(
         task="buttons", instruction="audio", shuffle_button_sounds=True, camera_height=32, camera_width=32

@@ -89,6 +89,7 @@ def _record(args: argparse.Namespace) -> int:
         keep_failures=args.keep_failures,
         vcodec=args.vcodec,
         perturbation=args.perturbation,
+        bag_search=args.bag_search,
         **_env_kwargs(args),
     )
     print(
@@ -131,6 +132,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         default=0.0,
         help="std (m) of random pushes to the executed long moves; the expert's own action is recorded, so "
         "the data show recoveries (default 0)",
+    )
+    record.add_argument(
+        "--bag-search",
+        choices=("random", "in_order"),
+        default="random",
+        help="bag: the expert feels the pockets in random order (default) or left to right, leaving a "
+        "wrong pocket straight for the next (a one-frame policy can imitate only the latter)",
     )
     record.set_defaults(func=_record)
 

@@ -222,10 +222,23 @@ class ScriptedExpert(PlanPolicy):
     Args:
         seed: Seed of the expert's own generator (probe order, motion noise).
         noise: Standard deviation (metres) of the noise added to long moves, for diverse demonstrations.
+        bag_search: How the bag's pockets are searched. "random": in random order, rising to the
+            approach height after each failed probe (the default). "in_order": left to right (by x),
+            and a failed probe leaves diagonally for the next pocket while opening, so that no
+            observation of a departure equals one of an arrival and what to do next follows from the
+            current frame alone: a one-frame policy can imitate it, which it cannot for "random" (the
+            pockets already felt are not in the frame).
     """
 
-    def __init__(self, seed: int = 0, noise: float = 0.004) -> None:
+    BAG_SEARCHES = ("random", "in_order")
+
+    def __init__(self, seed: int = 0, noise: float = 0.004, bag_search: str = "random") -> None:
+        if bag_search not in self.BAG_SEARCHES:
+            raise ValueError(
+                f"ScriptedExpert: 'bag_search' must be one of {self.BAG_SEARCHES}, found {bag_search!r}"
+            )
         super().__init__(seed, noise)
+        self.bag_search = bag_search
         self._touch: TactileMaterialClassifier | None = None
         self._hearing: SoundClassifier | None = None
         self.probes = 0
@@ -264,9 +277,12 @@ class ScriptedExpert(PlanPolicy):
             raise RuntimeError("the bag expert finds the target by touch: the env must have sensors='all'")
         wanted = scene.objects[scene.target_index].spec.material  # what the named object feels like
         slots = scene.bag_slots()
-        for slot in self.rng.permutation(len(slots)):
+        in_order = self.bag_search == "in_order"
+        order = list(np.argsort(slots[:, 0], kind="stable") if in_order else self.rng.permutation(len(slots)))
+        for position, slot in enumerate(order):
             xy = slots[slot]
-            yield Waypoint(np.array([xy[0], xy[1], BAG_APPROACH_HEIGHT], np.float32), OPEN)
+            if not in_order or position == 0:  # in order, a failed probe already moved above this pocket
+                yield Waypoint(np.array([xy[0], xy[1], BAG_APPROACH_HEIGHT], np.float32), OPEN)
             yield Waypoint(np.array([xy[0], xy[1], BAG_PROBE_HEIGHT], np.float32), OPEN)
             yield Waypoint(np.array([xy[0], xy[1], BAG_PROBE_HEIGHT], np.float32), CLOSED)
             self.probes += 1
@@ -276,6 +292,10 @@ class ScriptedExpert(PlanPolicy):
             if felt == wanted:
                 yield Waypoint(np.array([xy[0], xy[1], LIFT_TARGET], np.float32), CLOSED, wait=5)
                 return
+            if in_order and position + 1 < len(order):
+                following = slots[order[position + 1]]
+                yield Waypoint(np.array([following[0], following[1], BAG_APPROACH_HEIGHT], np.float32), OPEN)
+                continue
             yield Waypoint(np.array([xy[0], xy[1], BAG_PROBE_HEIGHT], np.float32), OPEN)
             yield Waypoint(np.array([xy[0], xy[1], BAG_APPROACH_HEIGHT], np.float32), OPEN)
 

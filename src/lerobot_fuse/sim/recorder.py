@@ -133,6 +133,7 @@ def record_dataset(
     progress: bool = True,
     layout: str = "sensor_files",
     perturbation: float = 0.0,
+    bag_search: str = "random",
     **env_kwargs,
 ) -> RecordingSummary:
     """Records `episodes` expert episodes of `task` into a new LeRobotDataset at `root`.
@@ -153,6 +154,8 @@ def record_dataset(
             of the expert's long moves (over `PERTURBED_MOVE` m); the recorded action stays the expert's
             own. So the data show how the expert gets back on course from states off its path, which a
             policy that drifts needs (DART, Laskey et al. 2017); 0 records the plain expert.
+        bag_search: The expert's search of the bag's pockets, "random" or "in_order" (see
+            `ScriptedExpert`).
         **env_kwargs: Further `FuseSimEnv` arguments (resolutions, sample rate, objects, ...).
 
     Returns:
@@ -177,7 +180,7 @@ def record_dataset(
     # The expert may need touch and sound (the bag, the two-stage buttons) even when the data set
     # leaves them out, so the simulator always renders every sensor.
     env = FuseSimEnv(task=task, sensors="all", **env_kwargs)
-    expert = ScriptedExpert(seed=seed)
+    expert = ScriptedExpert(seed=seed, bag_search=bag_search)
     features = dataset_features(env, vision_only)
     file_keys = set(default_sensor_keys(features)) if layout == "sensor_files" else set()
     row_features, file_features = split_features(features, file_keys)
