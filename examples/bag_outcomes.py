@@ -59,13 +59,15 @@ def replay(
             was_open = is_open
             observation, _, terminated, truncated, info = env.step(action)
             steps += 1
+        success, wrong_lift = bool(info["is_success"]), bool(info["is_wrong_target"])
         records.append(
             {
                 "seed": seed + episode,
-                "success": bool(info["is_success"]),
-                "wrong_lift": bool(info["is_wrong_target"]),
+                "success": success,
+                "wrong_lift": wrong_lift,
                 "touched_target": bool(info["touched_target"]),
-                "timed_out": bool(truncated and not terminated),
+                # An outcome decided near the limit is followed by the time limit: it is not a timeout.
+                "timed_out": bool(truncated) and not (success or wrong_lift),
                 "closes": closes,
                 "steps": steps,
             }
