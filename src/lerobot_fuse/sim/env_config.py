@@ -24,7 +24,7 @@ from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE, OBS_STR
 
 from lerobot_fuse import vocabulary
 from lerobot_fuse.sim import GYM_ID
-from lerobot_fuse.sim.env import ACTION_DIM, DEFAULT_START_SPREAD, FPS, STATE_DIM
+from lerobot_fuse.sim.env import ACTION_DIM, DEFAULT_START_SPREAD, FPS, FuseSimEnv
 
 # Env observation key -> schema key, for the keys the processor step converts.
 TACTILE_KEYS: dict[str, str] = {
@@ -145,16 +145,14 @@ class FuseSimEnvConfig(EnvConfig):
     def __post_init__(self) -> None:
         if self.fps != FPS:
             raise ValueError(f"fuse_sim: 'fps' is fixed at {FPS}, found {self.fps}")
+        # Fail here, with the env's own message, rather than inside a vector-env worker; the env also
+        # says how long its state is (the probes lengthen it).
+        env = FuseSimEnv(**self.gym_kwargs)
         camera = (self.camera_height, self.camera_width, 3)
         tactile = (self.tactile_height, self.tactile_width, 3)
         self.features = {
             ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,)),
-            "agent_pos": PolicyFeature(
-                type=FeatureType.STATE,
-                shape=(
-                    STATE_DIM + (3 if self.privileged_target else 0) + (1 if self.privileged_match else 0),
-                ),
-            ),
+            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(env.state_dim,)),
             "pixels/primary": PolicyFeature(type=FeatureType.VISUAL, shape=camera),
             "pixels/wrist": PolicyFeature(type=FeatureType.VISUAL, shape=camera),
         }
@@ -173,10 +171,6 @@ class FuseSimEnvConfig(EnvConfig):
             )
             self.features["audio_valid"] = PolicyFeature(type=FeatureType.STATE, shape=(1,))
             self.features_map.update(AUDIO_KEYS)
-        # Fail here, with the env's own message, rather than inside a vector-env worker.
-        from lerobot_fuse.sim.env import FuseSimEnv
-
-        FuseSimEnv(**self.gym_kwargs)
 
     @property
     def package_name(self) -> str:
