@@ -229,7 +229,7 @@ def test_two_process_cpu_training_with_torchrun(backbone_dir, dataset_root, tmp_
     torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2"]
     args = two_step_args(backbone_dir, dataset_root, out)
     # A 2-step run takes 10-60 s here. Once (2026-12-18 CI) a run hung until the timeout and could not be
-    # made to hang again in 40 runs; a hung attempt is reported with every process's stack and retried
+    # made to hang again in 16 reruns; a hung attempt is reported with every process's stack and retried
     # once, so that a second hang fails and a single one is still seen.
     returncode, output = run_process_group([*torchrun, LEROBOT_TRAIN, *args], env, timeout=240)
     if returncode is None:
