@@ -182,3 +182,25 @@ def test_policy_loss_is_the_same_on_both_layouts(recorded, backbone_dir):
         torch.manual_seed(1)
         losses[layout] = policy.forward(batch)[0].item()
     assert losses["rows"] == losses["files"]
+
+
+def test_tactile_window_equals_the_row_layouts_history_at_episode_edges(recorded):
+    """With observation history the sensor files give each tactile key's window as LeRobot gives a row's."""
+    window = {**CHUNK, "observation.tactile.left": [-0.4, -0.2, 0.0]}
+    rows = LeRobotDataset(REPO, root=recorded["rows"], delta_timestamps=window)
+    files = LeRobotDataset(REPO, root=recorded["files"], delta_timestamps=CHUNK)
+    step = FuseSensorFilesProcessorStep(
+        root=str(recorded["files"]), window_keys=["observation.tactile.left"], window=3
+    )
+    starts = 0
+    for index in range(len(rows)):
+        expected, added = rows[index], _added(step, files[index])
+        key = "observation.tactile.left"
+        assert added[key].shape == expected[key].shape == (3, 3, 16, 16), index
+        assert torch.equal(added[key], expected[key]), index
+        # Only window keys get a time axis.
+        assert torch.equal(added["observation.tactile.right"], expected["observation.tactile.right"]), index
+        starts += int(expected["frame_index"]) == 0
+        if int(expected["frame_index"]) == 0:  # before the start: the first frame repeated
+            assert torch.equal(added[key][0], added[key][2]) and torch.equal(added[key][1], added[key][2])
+    assert starts == 2

@@ -223,9 +223,14 @@ class FuseSensorFilesProcessorStep(ProcessorStep):
 
     Attributes:
         root: Root of the training data set (None at inference).
+        window_keys: Keys given as a window of frames (tactile images, for observation history).
+        window: Frames of that window, oldest first, the episode's first frame repeated before its start
+            (as LeRobot's ``observation_delta_indices`` give the other keys); 1 gives the frame alone.
     """
 
     root: str | None = None
+    window_keys: list[str] = field(default_factory=list)
+    window: int = 1
     _files: SensorFiles | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -245,13 +250,22 @@ class FuseSensorFilesProcessorStep(ProcessorStep):
         frames = torch.round(torch.as_tensor(timestamps).reshape(-1) * self._files.fps).long().tolist()
         observation = dict(observation)
         for key in missing:
+            if self.window > 1 and key in self.window_keys:
+                steps_back = range(self.window - 1, -1, -1)
+                observation[key] = torch.stack(
+                    [
+                        torch.stack([self._files.frame_tensor(key, e, max(f - k, 0)) for k in steps_back])
+                        for e, f in zip(episodes, frames, strict=True)
+                    ]
+                )
+                continue
             observation[key] = torch.stack(
                 [self._files.frame_tensor(key, e, f) for e, f in zip(episodes, frames, strict=True)]
             )
         return {**transition, TransitionKey.OBSERVATION: observation}
 
     def get_config(self) -> dict[str, Any]:
-        return {"root": self.root}
+        return {"root": self.root, "window_keys": list(self.window_keys), "window": self.window}
 
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]

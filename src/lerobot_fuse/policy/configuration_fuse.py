@@ -53,6 +53,10 @@ class FuseConfig(PreTrainedConfig):
         chunk_size: Actions predicted per model call (the paper: 4).
         n_action_steps: Actions executed per model call (<= chunk_size).
         num_denoising_steps: Flow-matching integration steps at inference.
+        n_obs_steps: Frames of state and touch the policy sees: the current one and ``n_obs_steps - 1``
+            before it, one data set frame apart (the paper: 2, i.e. 0.4 s at 5 Hz). Cameras and audio
+            are always the current frame (`lerobot_fuse.history`). 1 (the default) is the backbone's own
+            one-frame policy.
         tokenizer_max_length: Token budget of the action instruction (None: the backbone's, 48 for
             SmolVLA and pi0, 200 for pi05 whose prompt also holds the discretised state).
         normalization_mapping: Normalisation per feature type (None: the backbone's; state and action
@@ -210,6 +214,10 @@ class FuseConfig(PreTrainedConfig):
             self.normalization_mapping = dict(spec.normalization_mapping)
         if self.tokenizer_max_length is None:
             self.tokenizer_max_length = spec.tokenizer_max_length
+        if self.n_obs_steps < 1:
+            raise ValueError(
+                f"n_obs_steps must be >= 1 (frames of state and touch), found {self.n_obs_steps}"
+            )
         if self.n_action_steps > self.chunk_size:
             raise ValueError(
                 f"n_action_steps ({self.n_action_steps}) must be <= chunk_size ({self.chunk_size})"
@@ -363,10 +371,14 @@ class FuseConfig(PreTrainedConfig):
         )
 
     @property
-    def observation_delta_indices(self) -> None:
-        # No observation history: LeRobot then reads each observation from the sample's own row instead
-        # of querying one more (fully decoded) row per observation key, and adds no time axis.
-        return None
+    def observation_delta_indices(self) -> list[int] | None:
+        # Without history, None: LeRobot then reads each observation from the sample's own row instead of
+        # querying one more (fully decoded) row per observation key, and adds no time axis. With history
+        # LeRobot decodes every observation key over the window (the cameras' past frames are dropped by
+        # `FuseHistoryProcessorStep`: it has one list for all keys).
+        if self.n_obs_steps == 1:
+            return None
+        return list(range(1 - self.n_obs_steps, 1))
 
     @property
     def action_delta_indices(self) -> list[int]:

@@ -17,7 +17,7 @@ from collections import deque
 
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS
+from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
 from torch import Tensor, nn
 
 from lerobot_fuse.attention import Role, TokenGroup
@@ -25,6 +25,7 @@ from lerobot_fuse.backbones import Observation, make_backbone
 from lerobot_fuse.contrastive import ContrastiveHead, text_identity
 from lerobot_fuse.encoders import AudioEncoder, TactileEncoder
 from lerobot_fuse.generative import DescriptionDecoder, combination_index
+from lerobot_fuse.history import HISTORY, STATE_WINDOW, HistoryQueue, ObservationHistory, split_window
 from lerobot_fuse.policy.configuration_fuse import FuseConfig
 from lerobot_fuse.policy.input_checks import check_finite
 from lerobot_fuse.readouts import AttentionPooling, LanguageReadouts
@@ -109,6 +110,11 @@ class FuseModel(nn.Module):
             if tokenizer.eos_token_id is not None
             else tokenizer.pad_token_id,
         )
+        self.history = (
+            ObservationHistory(config.n_obs_steps, config.input_features[OBS_STATE].shape[0], width)
+            if config.n_obs_steps > 1
+            else None
+        )
         self._rng = random.Random(0)
 
     # --- observation tokens -------------------------------------------------------------------
@@ -120,22 +126,34 @@ class FuseModel(nn.Module):
         groups = {}
         if self.tactile_encoder is not None:
             size = config.tactile_size
+            window = config.n_obs_steps
             frames, present = [], []
             for key in config.tactile_keys:
                 if key in batch:
-                    image = batch[key][:, -1] if batch[key].ndim == 5 else batch[key]
-                    _check_sensor(key, image, (3, size, size))
+                    image = batch[key]
+                    if window > 1:  # (B, window, 3, s, s), oldest first
+                        past, current = split_window(key, image, 4, window)
+                        _check_sensor(key, current, (3, size, size))
+                        image = torch.cat([past, current[:, None]], dim=1)
+                    else:
+                        image = image[:, -1] if image.ndim == 5 else image
+                        _check_sensor(key, image, (3, size, size))
                     frames.append(image)
                     present.append(torch.ones(batch_size, dtype=torch.bool, device=device))
                 elif TACTILE in config.optional_sensors:
-                    frames.append(torch.zeros(batch_size, 3, size, size, device=device))
+                    shape = (batch_size, window, 3, size, size) if window > 1 else (batch_size, 3, size, size)
+                    frames.append(torch.zeros(shape, device=device))
                     present.append(torch.zeros(batch_size, dtype=torch.bool, device=device))
                 else:
                     _require(
                         batch, key, f"a required tactile image (B, 3, {size}, {size}) after preprocessing"
                     )
-            tokens = self.tactile_encoder(torch.stack(frames, dim=1))
             mask = torch.stack(present, dim=1).repeat_interleave(config.tactile_tokens_per_sensor, dim=1)
+            if window > 1:
+                tokens = self.history.tactile_tokens(self.tactile_encoder, torch.stack(frames, dim=2))
+                mask = mask[:, None].expand(-1, window, -1).flatten(1)
+            else:
+                tokens = self.tactile_encoder(torch.stack(frames, dim=1))
             groups[TACTILE] = TokenGroup(TACTILE, Role.CONTEXT, tokens, mask)
         if self.audio_encoder is not None:
             key = config.audio_mel_key
@@ -164,10 +182,22 @@ class FuseModel(nn.Module):
         return groups
 
     def observation_groups(self, batch: dict[str, Tensor]) -> tuple[Observation, dict[str, TokenGroup]]:
-        """The backbone's observation tokens (one adapter call) and FuSe's sensor groups."""
+        """The backbone's observation tokens (one adapter call) and FuSe's sensor groups.
+
+        With observation history the past states join the sensor groups as `HISTORY` (no sensor of the
+        auxiliary passes, so only the action pass shows them).
+        """
         _require(batch, OBS_LANGUAGE_TOKENS, "the tokenised instruction")
         _require(batch, OBS_LANGUAGE_ATTENTION_MASK, "the instruction's attention mask")
-        return self.backbone.embed_observation(batch), self.sensor_groups(batch)
+        observation, sensors = self.backbone.embed_observation(batch), self.sensor_groups(batch)
+        if self.history is not None:
+            state = _require(batch, OBS_STATE, "the state")
+            window = batch.get(STATE_WINDOW, state)  # no window given: the current frame repeated
+            past, _ = split_window(STATE_WINDOW, window, 2, self.config.n_obs_steps)
+            tokens = self.history.state_tokens(past, state)
+            mask = torch.ones(tokens.shape[:2], dtype=torch.bool, device=tokens.device)
+            sensors[HISTORY] = TokenGroup(HISTORY, Role.CONTEXT, tokens, mask)
+        return observation, sensors
 
     def action_prefix(self, observation: Observation, sensors: dict[str, TokenGroup]) -> list[TokenGroup]:
         return self.backbone.prefix(observation, list(sensors.values()), with_language=True)
@@ -374,6 +404,8 @@ class FusePolicy(PreTrainedPolicy):
 
     def reset(self) -> None:
         self._action_queue: deque[Tensor] = deque(maxlen=self.config.n_action_steps)
+        window = self.config.n_obs_steps
+        self._history = HistoryQueue(window, list(self.config.tactile_keys)) if window > 1 else None
 
     def forward(self, batch: dict[str, Tensor], noise: Tensor | None = None, time: Tensor | None = None):
         """Training loss: ``bc + beta * generative + lambda * contrastive``, each part logged."""
@@ -404,6 +436,8 @@ class FusePolicy(PreTrainedPolicy):
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
         self.eval()
+        if self._history is not None:  # every step's frame, also when the chunk still has actions
+            batch = self._history.push(batch)
         if not self._action_queue:
             chunk = self.predict_action_chunk(batch, noise=noise)
             self._action_queue.extend(chunk.transpose(0, 1)[: self.config.n_action_steps])

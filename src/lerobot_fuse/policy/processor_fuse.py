@@ -3,7 +3,8 @@
 Preprocessing: rename, batch dim, sensor files (tactile and audio of a data set in the sensor-file
 layout), input checks (`input_checks.py`), FuSe language (instruction sampling and the modal commands),
 the backbone's text steps (SmolVLA, pi0: newline and tokenisation of the instruction), device,
-normalisation of state and action only, the backbone's post-normalisation steps (pi05: the state written
+normalisation of state and action only, the state's window set aside (observation history), the
+backbone's post-normalisation steps (pi05: the state written
 into the prompt, then tokenisation), tactile background subtraction and resize, audio waveform to
 log-mel. Postprocessing: unnormalise, to CPU.
 """
@@ -29,6 +30,7 @@ from lerobot.processor import (
 from torch import Tensor
 
 from lerobot_fuse.encoders import LogMelSpectrogram, background_subtract
+from lerobot_fuse.history import FuseHistoryProcessorStep
 from lerobot_fuse.language import LanguageTable, sample_instruction
 from lerobot_fuse.policy.configuration_fuse import FuseConfig
 from lerobot_fuse.policy.input_checks import check_finite as _check_finite
@@ -159,7 +161,8 @@ class FuseLanguageProcessorStep(ProcessorStep):
 class FuseTactileProcessorStep(ProcessorStep):
     """Resizes each tactile frame and its background to `size`, subtracts, normalises per channel.
 
-    The result replaces the tactile key: (B, 3, size, size). Absent keys are left to the policy (which
+    The result replaces the tactile key: (B, 3, size, size), or (B, T, 3, size, size) for a window of T > 1
+    frames (observation history; the background is the episode's one frame). Absent keys are left to the policy (which
     masks an optional sensor and rejects a missing required one).
     """
 
@@ -178,10 +181,14 @@ class FuseTactileProcessorStep(ProcessorStep):
         for key, background_key in zip(self.tactile_keys, backgrounds, strict=True):
             if key not in observation:
                 continue
-            image = _last_frame(observation[key], 4)
+            image = observation[key]
+            # A window of frames (observation history, `lerobot_fuse.history`) is processed frame by frame.
+            window = image.shape[1] if image.ndim == 5 and image.shape[1] > 1 else None
+            image = image.flatten(0, 1) if window else _last_frame(image, 4)
             if image.ndim != 4 or image.shape[1] != 3:
                 raise ValueError(
-                    f"'{key}': expected a (B, 3, H, W) tactile image, found {tuple(image.shape)}"
+                    f"'{key}': expected a (B, 3, H, W) tactile image or a (B, T, 3, H, W) window, found "
+                    f"{tuple(observation[key].shape)}"
                 )
             background = None
             if background_key is not None:
@@ -191,6 +198,8 @@ class FuseTactileProcessorStep(ProcessorStep):
                         f"set tactile_background_keys=[] to train without background subtraction"
                     )
                 background = _last_frame(observation[background_key], 4)
+                if window:  # the no-contact frame of an episode is one frame
+                    background = background.repeat_interleave(window, dim=0)
                 if background.shape != image.shape:
                     raise ValueError(
                         f"'{background_key}': expected shape {tuple(image.shape)} like '{key}', "
@@ -201,7 +210,8 @@ class FuseTactileProcessorStep(ProcessorStep):
             )
             mean = torch.tensor(self.mean, device=image.device).view(1, 3, 1, 1)
             std = torch.tensor(self.std, device=image.device).view(1, 3, 1, 1)
-            observation[key] = (difference - mean) / std
+            normalised = (difference - mean) / std
+            observation[key] = normalised.unflatten(0, (-1, window)) if window else normalised
         return {**transition, TransitionKey.OBSERVATION: observation}
 
     def get_config(self) -> dict[str, Any]:
@@ -344,7 +354,9 @@ def make_fuse_pre_post_processors(
     input_steps = [
         steps.rename_observations,
         steps.add_batch_dim,
-        FuseSensorFilesProcessorStep(root=dataset_root),
+        FuseSensorFilesProcessorStep(
+            root=dataset_root, window_keys=list(config.tactile_keys), window=config.n_obs_steps
+        ),
         input_check_step(config),  # non-finite values and a bad microphone flag, named by key
         FuseLanguageProcessorStep(
             language_table=load_language_table(config, dataset_meta).to_dict(),
@@ -356,6 +368,7 @@ def make_fuse_pre_post_processors(
         *text_steps,
         steps.to_device,
         steps.normalize,
+        FuseHistoryProcessorStep(camera_keys=config.camera_keys),
         *after_normalize_steps,
         FuseTactileProcessorStep(
             tactile_keys=list(config.tactile_keys),
