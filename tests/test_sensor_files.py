@@ -198,6 +198,7 @@ def test_tactile_window_equals_the_row_layouts_history_at_episode_edges(recorded
         key = "observation.tactile.left"
         assert added[key].shape == expected[key].shape == (3, 3, 16, 16), index
         assert torch.equal(added[key], expected[key]), index
+        assert torch.equal(load_frame(files, index, (key,), 3)[key], expected[key]), index
         # Only window keys get a time axis.
         assert torch.equal(added["observation.tactile.right"], expected["observation.tactile.right"]), index
         starts += int(expected["frame_index"]) == 0

@@ -31,18 +31,24 @@ def describe_frames(
         One record per frame: index, episode, task and the generated description.
     """
     import torch
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.datasets.factory import resolve_delta_timestamps
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 
     from lerobot_fuse.policy.loading import load_policy_and_processors
     from lerobot_fuse.sensor_files import load_frame
 
     policy, preprocessor, _ = load_policy_and_processors(policy_path, device)
-    dataset = LeRobotDataset(repo_id, root=dataset_root)
+    # A policy with observation history describes the window ending at each frame.
+    meta = LeRobotDatasetMetadata(repo_id, root=dataset_root)
+    dataset = LeRobotDataset(
+        repo_id, root=dataset_root, delta_timestamps=resolve_delta_timestamps(policy.config, meta)
+    )
+    window = (tuple(policy.config.tactile_keys), policy.config.n_obs_steps)
     records = []
     for index in frames:
         if not 0 <= index < len(dataset):
             raise IndexError(f"--frames: index {index} outside the data set's {len(dataset)} frames")
-        item = load_frame(dataset, index)  # with the tactile and audio of the sensor-file layout
+        item = load_frame(dataset, index, *window)  # with the tactile and audio of the sensor-file layout
         # Without an action the preprocessor keeps the instruction as is (no sampling), as when acting.
         observation = {k: v for k, v in item.items() if k.startswith("observation.") or k == "task"}
         observation = {

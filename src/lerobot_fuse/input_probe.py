@@ -177,7 +177,9 @@ def probe_inputs(
     )
     rng = random.Random(seed)
     indices = rng.sample(range(len(dataset)), min(num_frames, len(dataset)))
-    items = [load_frame(dataset, i) for i in indices]  # with the sensor files, if any
+    # With the sensor files, if any, and the tactile windows of a policy with observation history.
+    window = (tuple(getattr(policy.config, "tactile_keys", ())), getattr(policy.config, "n_obs_steps", 1))
+    items = [load_frame(dataset, i, *window) for i in indices]
     raw = torch.utils.data.default_collate(items)
     permutation = derangement(len(indices), [int(i["episode_index"]) for i in items], seed)
 

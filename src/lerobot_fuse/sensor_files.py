@@ -276,13 +276,28 @@ class FuseSensorFilesProcessorStep(ProcessorStep):
         return {**features, PipelineFeatureType.OBSERVATION: observation}
 
 
-def load_frame(dataset, index: int) -> dict:
-    """``dataset[index]`` with the sensor-file keys added (unchanged for a data set in the row layout)."""
+def load_frame(dataset, index: int, window_keys: tuple[str, ...] = (), window: int = 1) -> dict:
+    """``dataset[index]`` with the sensor-file keys added (unchanged for a data set in the row layout).
+
+    Args:
+        dataset: A LeRobotDataset.
+        index: Global frame index.
+        window_keys: Sensor-file keys given as a window of `window` frames, oldest first, the episode's
+            first frame repeated before its start (observation history; `FuseSensorFilesProcessorStep`).
+        window: Frames of that window.
+    """
     item = dataset[index]
     if is_sensor_files_dataset(dataset.root):
         files = SensorFiles(dataset.root)
         frame = round(float(item["timestamp"]) * files.fps)
-        item.update(files.frame(int(item["episode_index"]), frame))
+        episode = int(item["episode_index"])
+        item.update(files.frame(episode, frame))
+        for key in window_keys if window > 1 else ():
+            if key in files.features:
+                steps = [
+                    files.frame_tensor(key, episode, max(frame - k, 0)) for k in range(window - 1, -1, -1)
+                ]
+                item[key] = torch.stack(steps)
     return item
 
 
