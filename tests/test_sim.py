@@ -623,6 +623,28 @@ def test_privileged_match_probe_tells_what_the_fingers_touch_in_the_bag():
     assert FuseSimEnv(task="bag").reset(seed=0)[0]["agent_pos"].shape == (7,)
 
 
+def test_privileged_identity_probe_names_the_target_in_the_catalogue():
+    from lerobot_fuse.sim.objects import objects_for
+
+    plain = FuseSimEnv(task="bag")
+    probe = FuseSimEnv(task="bag", privileged_identity=True)
+    catalogue = [spec.name for spec in objects_for("bag", "all")]
+    assert probe.state_dim == 7 + len(catalogue)
+    targets = set()
+    for seed in range(6):
+        plain_frames, probe_frames = _expert_trajectory(plain, seed), _expert_trajectory(probe, seed)
+        assert len(plain_frames) == len(probe_frames)
+        name = probe.scene.objects[probe.scene.target_index].spec.name
+        for a, b in zip(plain_frames, probe_frames, strict=True):
+            np.testing.assert_array_equal(b["agent_pos"][:7], a["agent_pos"])
+            assert probe.observation_space["agent_pos"].contains(b["agent_pos"])
+            one_hot = b["agent_pos"][7:]
+            assert one_hot.sum() == 1.0 and catalogue[int(one_hot.argmax())] == name
+        targets.add(name)
+    assert len(targets) > 1  # the probe changes with the scene, not a constant
+    assert FuseSimEnv(task="buttons", privileged_identity=True).state_dim == 7
+
+
 @pytest.mark.parametrize("key", ["privileged_target_offset", "privileged_target_jitter"])
 def test_privileged_target_error_needs_the_probe_and_a_non_negative_size(key):
     with pytest.raises(ValueError, match=f"{key}.*privileged_target=True"):

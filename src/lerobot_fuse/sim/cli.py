@@ -49,6 +49,12 @@ def _add_env_arguments(parser: argparse.ArgumentParser) -> None:
         "object / nothing (never for the recipes)",
     )
     parser.add_argument(
+        "--privileged-identity",
+        action="store_true",
+        help="diagnostic probe: append a one-hot of the target object (the task's whole catalogue) to the "
+        "state, naming it without language (never for the recipes)",
+    )
+    parser.add_argument(
         "--start-spread",
         type=float,
         nargs="+",
@@ -72,6 +78,7 @@ def _env_kwargs(args: argparse.Namespace) -> dict:
         "privileged_target_offset": args.privileged_target_offset,
         "privileged_target_jitter": args.privileged_target_jitter,
         "privileged_match": args.privileged_match,
+        "privileged_identity": args.privileged_identity,
         **({"start_spread": tuple(args.start_spread)} if args.start_spread else {}),
     }
 

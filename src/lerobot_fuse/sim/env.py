@@ -28,7 +28,7 @@ import gymnasium as gym
 import numpy as np
 
 from lerobot_fuse.sim.audio import AudioStream
-from lerobot_fuse.sim.objects import OBJECT_SPLITS
+from lerobot_fuse.sim.objects import OBJECT_SETS, OBJECT_SPLITS, objects_for
 from lerobot_fuse.sim.rendering import GRIPPER_MAX_OPENING, SceneRenderer, compose_frame
 from lerobot_fuse.sim.tactile import TactileRenderer
 from lerobot_fuse.sim.tasks import (
@@ -96,6 +96,10 @@ class FuseSimEnv(gym.Env):
             +1 while the object between the fingers is the named one, -1 while it is another, 0 while
             they touch nothing, so a policy need not match touch to the instruction. If a bag policy
             learns with it and not without, feeling and grounding are what fail, not the action path.
+        privileged_identity: A diagnostic probe, never for the recipes: append a one-hot of the
+            target object among the task's whole catalogue (`objects_for(task, "all")`; zeros for a
+            button), constant over the episode. It names the target without language: if a bag policy
+            matches touch to it and not to the instruction, reading the instruction is what fails.
         start_spread: Half-width (metres) of the uniform box around `HOME` the fingertips start in,
             one number or one per axis (x, y, z). Wider starts make demonstrations arrive at each object
             from many directions; evaluation keeps the default.
@@ -125,6 +129,7 @@ class FuseSimEnv(gym.Env):
         privileged_target_offset: float = 0.0,
         privileged_target_jitter: float = 0.0,
         privileged_match: bool = False,
+        privileged_identity: bool = False,
         start_spread: float | tuple[float, float, float] = DEFAULT_START_SPREAD,
     ) -> None:
         for key, value, choices in (
@@ -179,6 +184,9 @@ class FuseSimEnv(gym.Env):
         self.privileged_target_offset = float(privileged_target_offset)
         self.privileged_target_jitter = float(privileged_target_jitter)
         self.privileged_match = bool(privileged_match)
+        self.privileged_identity = bool(privileged_identity)
+        # The identity probe's vocabulary: every object the task can hold, whatever the split.
+        self.catalogue = tuple(s.name for s in objects_for(task, "all")) if task in OBJECT_SETS else ()
         # Separate from `np_random`, so a noisy probe sees exactly the exact probe's scenes.
         self._target_error_rng = np.random.default_rng()
         self._target_offset = np.zeros(2, np.float32)
@@ -196,11 +204,13 @@ class FuseSimEnv(gym.Env):
                     [WORKSPACE_LOW, [-np.pi] * 3, [0.0]]
                     + ([WORKSPACE_LOW] if self.privileged_target else [])
                     + ([[-1.0]] if self.privileged_match else [])
+                    + ([np.zeros(self.identity_dim)] if self.privileged_identity else [])
                 ).astype(np.float32),
                 np.concatenate(
                     [WORKSPACE_HIGH, [np.pi] * 3, [1.0]]
                     + ([WORKSPACE_HIGH] if self.privileged_target else [])
                     + ([[1.0]] if self.privileged_match else [])
+                    + ([np.ones(self.identity_dim)] if self.privileged_identity else [])
                 ).astype(np.float32),
                 (self.state_dim,),
                 np.float32,
@@ -447,9 +457,20 @@ class FuseSimEnv(gym.Env):
     # Observations.
 
     @property
+    def identity_dim(self) -> int:
+        """Length of the `privileged_identity` one-hot (the task's catalogue of objects)."""
+        return len(self.catalogue)
+
+    @property
     def state_dim(self) -> int:
-        """Length of `agent_pos`: 7, plus 3 with the `privileged_target` probe, plus 1 with `privileged_match`."""
-        return STATE_DIM + (3 if self.privileged_target else 0) + (1 if self.privileged_match else 0)
+        """Length of `agent_pos`: 7, plus 3 with `privileged_target`, 1 with `privileged_match`, the
+        catalogue's size with `privileged_identity`."""
+        return (
+            STATE_DIM
+            + (3 if self.privileged_target else 0)
+            + (1 if self.privileged_match else 0)
+            + (self.identity_dim if self.privileged_identity else 0)
+        )
 
     def target_position(self) -> np.ndarray:
         """x, y, z of the target object's base or the target button's top (float32 (3,))."""
@@ -464,7 +485,7 @@ class FuseSimEnv(gym.Env):
 
         With the `privileged_target` probe, the target's position follows (3 more values), with the
         probe's offset and jitter on x and y when they are set; with `privileged_match`, the match value
-        (`match_value`) comes last.
+        (`match_value`); with `privileged_identity`, the target's one-hot (`target_identity`) last.
         """
         parts = [self.position, self.rpy, [self.opening]]
         if self.privileged_target:
@@ -475,7 +496,16 @@ class FuseSimEnv(gym.Env):
             parts.append(estimate)
         if self.privileged_match:
             parts.append([self.match_value()])
+        if self.privileged_identity:
+            parts.append(self.target_identity())
         return np.concatenate(parts).astype(np.float32)
+
+    def target_identity(self) -> np.ndarray:
+        """One-hot (float32, `identity_dim`) of the target object in the catalogue; zeros for a button."""
+        one_hot = np.zeros(self.identity_dim, np.float32)
+        if self.scene.target_kind == "object":
+            one_hot[self.catalogue.index(self.scene.objects[self.scene.target_index].spec.name)] = 1.0
+        return one_hot
 
     def match_value(self) -> float:
         """+1 if the object between the fingers is the target, -1 if it is another, 0 if there is none."""

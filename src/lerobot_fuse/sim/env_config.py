@@ -115,6 +115,7 @@ class FuseSimEnvConfig(EnvConfig):
         privileged_target_jitter: Probe only: std (metres) of a per-observation error on the target's x, y.
         privileged_match: Diagnostic probe only: the state ends with +1 / -1 / 0 while the fingers
             touch the target / another object / nothing.
+        privileged_identity: Diagnostic probe only: the state ends with a one-hot of the target object.
         start_spread: Half-width (metres) of the box around home the fingertips start in, per axis.
     """
 
@@ -138,6 +139,7 @@ class FuseSimEnvConfig(EnvConfig):
     privileged_target_offset: float = 0.0
     privileged_target_jitter: float = 0.0
     privileged_match: bool = False
+    privileged_identity: bool = False
     start_spread: list[float] = field(default_factory=lambda: [DEFAULT_START_SPREAD] * 3)
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
@@ -201,6 +203,7 @@ class FuseSimEnvConfig(EnvConfig):
             "privileged_target_offset": self.privileged_target_offset,
             "privileged_target_jitter": self.privileged_target_jitter,
             "privileged_match": self.privileged_match,
+            "privileged_identity": self.privileged_identity,
             "start_spread": tuple(self.start_spread),
             "episode_length": self.episode_length or None,
         }

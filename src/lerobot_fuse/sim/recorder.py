@@ -66,7 +66,12 @@ def dataset_features(env: FuseSimEnv, vision_only: bool = False) -> dict[str, di
             "shape": (env.state_dim,),
             "names": STATE_NAMES
             + ([f"target_{axis}" for axis in "xyz"] if env.privileged_target else [])
-            + (["touching_target"] if env.privileged_match else []),
+            + (["touching_target"] if env.privileged_match else [])
+            + (
+                [f"target_is_{name.replace(' ', '_')}" for name in env.catalogue]
+                if env.privileged_identity
+                else []
+            ),
         },
         "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": ACTION_NAMES},
     }
