@@ -10,7 +10,7 @@ from `lerobot-eval`'s, so its success rate differs by run noise.
 
 Usage:
     python examples/bag_outcomes.py CHECKPOINT [--episodes 20] [--seed 1000] [--sensors all|vision]
-        [--episode-length N] [--privileged-match] [--json OUT]
+        [--episode-length N] [--privileged-match] [--privileged-identity] [--json OUT]
 """
 
 from __future__ import annotations
@@ -34,14 +34,20 @@ def replay(
     sensors: str = "all",
     episode_length: int | None = None,
     privileged_match: bool = False,
+    privileged_identity: bool = False,
 ) -> list[dict]:
     """One record per episode: success, wrong object lifted, target touched, timed out, gripper closes.
 
     `privileged_match` gives the policy the simulator's probe (for a policy trained on data recorded
-    with `sim record --privileged-match`).
+    with `sim record --privileged-match`); `privileged_identity` the target's one-hot (`--privileged-identity`).
     """
     policy, preprocessor, postprocessor = load_policy_and_processors(checkpoint)
-    options = {"task": "bag", "sensors": sensors, "privileged_match": privileged_match}
+    options = {
+        "task": "bag",
+        "sensors": sensors,
+        "privileged_match": privileged_match,
+        "privileged_identity": privileged_identity,
+    }
     env = FuseSimEnv(**options, episode_length=episode_length)
     env_preprocessor, env_postprocessor = FuseSimEnvConfig(**options).get_env_processors()
     records = []
@@ -98,10 +104,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sensors", choices=("all", "vision"), default="all")
     parser.add_argument("--episode-length", type=int, default=None, help="default: the task's 70 steps")
     parser.add_argument("--privileged-match", action="store_true", help="the simulator's touch-match probe")
+    parser.add_argument(
+        "--privileged-identity", action="store_true", help="the simulator's target one-hot probe"
+    )
     parser.add_argument("--json", default=None, help="also write the records and the summary here")
     args = parser.parse_args(argv)
     records = replay(
-        args.checkpoint, args.episodes, args.seed, args.sensors, args.episode_length, args.privileged_match
+        args.checkpoint,
+        args.episodes,
+        args.seed,
+        args.sensors,
+        args.episode_length,
+        args.privileged_match,
+        args.privileged_identity,
     )
     summary = summarise(records)
     print(json.dumps(summary))
