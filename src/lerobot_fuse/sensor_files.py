@@ -176,6 +176,13 @@ class SensorFiles:
             return _image_to_tensor(array)
         return torch.from_numpy(np.array(array))
 
+    def window_tensor(self, key: str, episode: int, frame: int, window: int) -> Tensor:
+        """The `window` frames of `key` ending at `frame`, oldest first, the episode's first frame repeated
+        before its start (as LeRobot's ``observation_delta_indices`` give row-layout keys)."""
+        return torch.stack(
+            [self.frame_tensor(key, episode, max(frame - k, 0)) for k in range(window - 1, -1, -1)]
+        )
+
     def frame(self, episode: int, frame: int, keys: list[str] | None = None) -> dict[str, Tensor]:
         """Every sensor key (or `keys`) at `frame` of `episode`."""
         return {key: self.frame_tensor(key, episode, frame) for key in keys or self.features}
@@ -251,17 +258,13 @@ class FuseSensorFilesProcessorStep(ProcessorStep):
         observation = dict(observation)
         for key in missing:
             if self.window > 1 and key in self.window_keys:
-                steps_back = range(self.window - 1, -1, -1)
-                observation[key] = torch.stack(
-                    [
-                        torch.stack([self._files.frame_tensor(key, e, max(f - k, 0)) for k in steps_back])
-                        for e, f in zip(episodes, frames, strict=True)
-                    ]
-                )
-                continue
-            observation[key] = torch.stack(
-                [self._files.frame_tensor(key, e, f) for e, f in zip(episodes, frames, strict=True)]
-            )
+                values = [
+                    self._files.window_tensor(key, e, f, self.window)
+                    for e, f in zip(episodes, frames, strict=True)
+                ]
+            else:
+                values = [self._files.frame_tensor(key, e, f) for e, f in zip(episodes, frames, strict=True)]
+            observation[key] = torch.stack(values)
         return {**transition, TransitionKey.OBSERVATION: observation}
 
     def get_config(self) -> dict[str, Any]:
@@ -294,10 +297,7 @@ def load_frame(dataset, index: int, window_keys: tuple[str, ...] = (), window: i
         item.update(files.frame(episode, frame))
         for key in window_keys if window > 1 else ():
             if key in files.features:
-                steps = [
-                    files.frame_tensor(key, episode, max(frame - k, 0)) for k in range(window - 1, -1, -1)
-                ]
-                item[key] = torch.stack(steps)
+                item[key] = files.window_tensor(key, episode, frame, window)
     return item
 
 
