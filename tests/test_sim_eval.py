@@ -28,6 +28,29 @@ def _run(command: list[str]) -> str:
     return output
 
 
+def _train_two_steps(backbone_dir: Path, data: Path, out: Path, *flags: str) -> str:
+    """lerobot-train of a FuSe policy for 2 steps (batch 2) on the recorded tabletop set, saved at step 2."""
+    return _run(
+        [
+            str(BIN / "lerobot-train"),
+            "--policy.type=fuse",
+            f"--policy.backbone_path={backbone_dir}",
+            *flags,
+            "--dataset.repo_id=sim/tabletop",
+            f"--dataset.root={data}",
+            "--steps=2",
+            "--save_freq=2",
+            "--batch_size=2",
+            "--num_workers=0",
+            "--policy.device=cpu",
+            "--policy.push_to_hub=false",
+            "--wandb.enable=false",
+            f"--output_dir={out}",
+            *TINY_POLICY_ARGS,
+        ]
+    )
+
+
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory) -> Path:
     data = tmp_path_factory.mktemp("sim") / "data"
@@ -39,27 +62,13 @@ def recorded(tmp_path_factory) -> Path:
 def test_lerobot_eval_runs_a_fuse_policy_trained_on_recorded_sim_data(
     backbone_type, tiny_backbones, recorded, tmp_path
 ):
-    data = recorded
     train = tmp_path / "train"
-    output = _run(
-        [
-            str(BIN / "lerobot-train"),
-            "--policy.type=fuse",
-            f"--policy.backbone_type={backbone_type}",
-            f"--policy.backbone_path={tiny_backbones(backbone_type)}",
-            "--log_freq=1",
-            "--dataset.repo_id=sim/tabletop",
-            f"--dataset.root={data}",
-            "--steps=2",
-            "--save_freq=2",
-            "--batch_size=2",
-            "--num_workers=0",
-            "--policy.device=cpu",
-            "--policy.push_to_hub=false",
-            "--wandb.enable=false",
-            f"--output_dir={train}",
-            *TINY_POLICY_ARGS,
-        ]
+    output = _train_two_steps(
+        tiny_backbones(backbone_type),
+        recorded,
+        train,
+        f"--policy.backbone_type={backbone_type}",
+        "--log_freq=1",
     )
     for part in ("loss_bc:", "loss_generative:", "loss_contrastive:"):
         assert part in output
@@ -105,25 +114,7 @@ def test_observation_history_trains_and_acts_through_lerobot(tiny_backbones, rec
     from lerobot_fuse.policy.modeling_fuse import FusePolicy
 
     train = tmp_path / "train"
-    _run(
-        [
-            str(BIN / "lerobot-train"),
-            "--policy.type=fuse",
-            f"--policy.backbone_path={tiny_backbones('smolvla')}",
-            "--policy.n_obs_steps=2",
-            "--dataset.repo_id=sim/tabletop",
-            f"--dataset.root={recorded}",
-            "--steps=2",
-            "--save_freq=2",
-            "--batch_size=2",
-            "--num_workers=0",
-            "--policy.device=cpu",
-            "--policy.push_to_hub=false",
-            "--wandb.enable=false",
-            f"--output_dir={train}",
-            *TINY_POLICY_ARGS,
-        ]
-    )
+    _train_two_steps(tiny_backbones("smolvla"), recorded, train, "--policy.n_obs_steps=2")
     checkpoint = train / "checkpoints" / "000002" / "pretrained_model"
     policy = FusePolicy.from_pretrained(checkpoint)
     assert policy.config.n_obs_steps == 2 and policy.model.history is not None
