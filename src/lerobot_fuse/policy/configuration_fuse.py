@@ -124,6 +124,11 @@ class FuseConfig(PreTrainedConfig):
             the same in every layout.
         beta: Weight of the generative loss.
         lambda_: Weight of the contrastive loss (``lambda`` is a Python keyword).
+        match_token: An extension, not in the paper (off by default): the contrastive head's score
+            between the current observation (all sensors, no language) and the instruction joins the
+            action pass as one token, so the actions can use FuSe's learned comparison of what the
+            sensors show with what the command asks for (`lerobot_fuse.match_token`). The score is
+            detached: behaviour cloning does not train the contrastive head. Needs ``lambda_ > 0``.
         rephrase_prob: Probability that the sampled command is replaced by one of its rephrasings.
         sample_instructions: Draw each training frame's instruction from its valid modal commands;
             False keeps the simple instruction.
@@ -187,6 +192,7 @@ class FuseConfig(PreTrainedConfig):
     auxiliary_pass_layout: str = "packed"
     beta: float = 1.0
     lambda_: float = 1.0
+    match_token: bool = False
     rephrase_prob: float = 0.5
     sample_instructions: bool = True
     language_table_path: str | None = None
@@ -217,6 +223,11 @@ class FuseConfig(PreTrainedConfig):
         if self.n_obs_steps < 1:
             raise ValueError(
                 f"n_obs_steps must be >= 1 (frames of state and touch), found {self.n_obs_steps}"
+            )
+        if self.match_token and self.lambda_ <= 0:
+            raise ValueError(
+                "match_token needs the contrastive loss that trains its score: expected lambda_ > 0, "
+                f"found lambda_={self.lambda_}"
             )
         if self.n_action_steps > self.chunk_size:
             raise ValueError(

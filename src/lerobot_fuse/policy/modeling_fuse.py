@@ -26,6 +26,7 @@ from lerobot_fuse.contrastive import ContrastiveHead, text_identity
 from lerobot_fuse.encoders import AudioEncoder, TactileEncoder
 from lerobot_fuse.generative import DescriptionDecoder, combination_index
 from lerobot_fuse.history import HISTORY, STATE_WINDOW, HistoryQueue, ObservationHistory, split_window
+from lerobot_fuse.match_token import MATCH, MatchToken, contrastive_score
 from lerobot_fuse.policy.configuration_fuse import FuseConfig
 from lerobot_fuse.policy.input_checks import check_finite
 from lerobot_fuse.readouts import AttentionPooling, LanguageReadouts
@@ -115,6 +116,7 @@ class FuseModel(nn.Module):
             if config.n_obs_steps > 1
             else None
         )
+        self.match_token = MatchToken(width) if config.match_token else None
         self._rng = random.Random(0)
 
     # --- observation tokens -------------------------------------------------------------------
@@ -185,7 +187,8 @@ class FuseModel(nn.Module):
         """The backbone's observation tokens (one adapter call) and FuSe's sensor groups.
 
         With observation history the past states join the sensor groups as `HISTORY` (no sensor of the
-        auxiliary passes, so only the action pass shows them).
+        auxiliary passes, so only the action pass shows them); with `match_token` so does the `MATCH`
+        token, the contrastive score of this observation against the instruction.
         """
         _require(batch, OBS_LANGUAGE_TOKENS, "the tokenised instruction")
         _require(batch, OBS_LANGUAGE_ATTENTION_MASK, "the instruction's attention mask")
@@ -197,6 +200,16 @@ class FuseModel(nn.Module):
             tokens = self.history.state_tokens(past, state)
             mask = torch.ones(tokens.shape[:2], dtype=torch.bool, device=tokens.device)
             sensors[HISTORY] = TokenGroup(HISTORY, Role.CONTEXT, tokens, mask)
+        if self.match_token is not None:
+            with torch.no_grad():  # behaviour cloning never trains the contrastive head through the token
+                readouts = self.readout_outputs(observation, sensors, [frozenset(MODALITIES)])[0]
+                score = contrastive_score(
+                    self.contrastive,
+                    readouts,
+                    self.backbone.text_features(batch[OBS_LANGUAGE_TOKENS]),
+                    batch[OBS_LANGUAGE_ATTENTION_MASK].bool(),
+                )
+            sensors[MATCH] = self.match_token(score)
         return observation, sensors
 
     def action_prefix(self, observation: Observation, sensors: dict[str, TokenGroup]) -> list[TokenGroup]:
