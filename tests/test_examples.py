@@ -133,3 +133,18 @@ def test_bag_outcomes_summary_counts_lifts_of_the_named_object():
     assert (summary["successes"], summary["wrong_lifts"], summary["timed_out"]) == (1, 2, 1)
     assert summary["right_when_lifting"] == 1 / 3 and summary["closes_per_episode"] == 3.0
     assert summarise([record])["right_when_lifting"] is None
+
+
+def test_bag_contrastive_match_takes_the_first_two_frames_of_each_contact(tmp_path):
+    example = load_example("bag_contrastive_match")
+    import torch
+
+    match = torch.tensor([0, 0, 1, 1, 1, 0, -1, -1, -1, 0, 1, -1])
+    on_target, on_other = example.decision_frames(match)
+    assert on_target == [2, 3, 10] and on_other == [6, 7, 11]
+    scores = torch.tensor([0.9, 0.8, 0.1, 0.2])
+    assert example.roc_auc(scores, torch.tensor([True, True, False, False])) == 1.0
+    assert example.roc_auc(scores, torch.tensor([False, False, True, True])) == 0.0
+    assert example.roc_auc(torch.ones(4), torch.tensor([True, False, True, False])) == 0.5
+    with pytest.raises(FileNotFoundError, match=str(tmp_path)):
+        example.recorded_states(tmp_path)
