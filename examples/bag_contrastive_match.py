@@ -5,7 +5,9 @@ named one, open and move on if not. This takes the first two frames of every con
 scores each frame's observation (all sensors, no language) against that frame's own modal commands with
 the checkpoint's contrastive head (`lerobot_fuse.match_token.contrastive_score`, the score
 `--policy.match_token` hands to the actions). It prints, per command type, the ROC AUC of that score for
-"touching the named object" against "touching another one" (0.5: the head does not tell them apart).
+"touching the named object" against "touching another one" (0.5: the head does not tell them apart),
+and, for the plain instruction, the mean score on as many frames touching nothing and the AUC of the
+named object against those (a score that is as high while searching cannot say "lift" on its own).
 For a checkpoint trained with `--policy.match_token=true` it also prints whether the actions read the
 token: the behaviour-cloning loss on the same frames as recorded and with the scores of the frames on
 the named object and of those on another object exchanged (a policy that acts on the token loses much).
@@ -42,6 +44,7 @@ from lerobot_fuse.vocabulary import (
     COMMAND_VALID,
     CONTRASTIVE_COMMANDS,
     MODALITIES,
+    SIMPLE_COMMAND,
 )
 
 MATCH_INDEX = 7  # the probe's value follows the 7 values of the ordinary state
@@ -97,10 +100,15 @@ def main() -> None:
             "record it with the same task, episodes, seed and search, adding --privileged-match"
         )
     on_target, on_other = decision_frames(labelled[:, MATCH_INDEX])
+    untouched = (labelled[:, MATCH_INDEX] == 0).nonzero().squeeze(1).tolist()
     rng = random.Random(args.seed)
     half = args.frames // 2
     chosen = rng.sample(on_target, min(half, len(on_target))) + rng.sample(on_other, min(half, len(on_other)))
     positive = torch.tensor([True] * min(half, len(on_target)) + [False] * min(half, len(on_other)))
+    # Frames touching nothing, scored after the decision frames: the score there is what a token-reading
+    # policy sees while it searches, so it should sit apart from the target's.
+    decided = len(chosen)
+    chosen += rng.sample(untouched, min(half, len(untouched)))
     print(
         f"decision frames: {len(on_target)} on the named object, {len(on_other)} on another; scoring {len(chosen)}"
     )
@@ -127,6 +135,7 @@ def main() -> None:
             scores.append(torch.stack(per_type, dim=1))
             valid.append(batch[COMMAND_VALID][:, list(CONTRASTIVE_COMMANDS)].bool())
     scores, valid = torch.cat(scores), torch.cat(valid)
+    untouched_scores, scores, valid = scores[decided:], scores[:decided], valid[:decided]
     print(f"{'command':<24}{'AUC':>7}{'on target':>11}{'on other':>10}{'frames':>8}")
     for column, k in enumerate(CONTRASTIVE_COMMANDS):
         keep = valid[:, column]
@@ -136,6 +145,14 @@ def main() -> None:
         print(
             f"{COMMAND_ORDER[k]:<24}{roc_auc(s, p):>7.3f}{s[p].mean():>11.3f}{s[~p].mean():>10.3f}{int(keep.sum()):>8}"
         )
+    column = CONTRASTIVE_COMMANDS.index(SIMPLE_COMMAND)
+    target_scores = scores[positive, column]
+    both = torch.cat([target_scores, untouched_scores[:, column]])
+    print(
+        f"{COMMAND_ORDER[SIMPLE_COMMAND]} on {len(untouched_scores)} frames touching nothing: "
+        f"mean {untouched_scores[:, column].mean():.3f}; AUC of the named object against them "
+        f"{roc_auc(both, torch.arange(len(both)) < len(target_scores)):.3f}"
+    )
     if policy.config.match_token:
         count = min(int(positive.sum()), int((~positive).sum()), 48)
         first_other = int(positive.sum())
