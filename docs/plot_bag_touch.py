@@ -21,7 +21,7 @@ from lerobot_fuse.recipes.results import wilson_interval  # noqa: E402
 def main(source: str, target: str) -> None:
     data = json.loads(open(source).read())
     runs = data["runs"]
-    figure, axis = plt.subplots(figsize=(9, 5))
+    figure, axis = plt.subplots(figsize=(12, 5))
     for index, run in enumerate(runs):
         successes, partial, episodes = run["successes"], run.get("partial", 0), run["episodes"]
         rate = 100 * successes / episodes

@@ -8,6 +8,8 @@ the checkpoint's contrastive head (`lerobot_fuse.match_token.contrastive_score`,
 "touching the named object" against "touching another one" (0.5: the head does not tell them apart),
 and, for the plain instruction, the mean score on as many frames touching nothing and the AUC of the
 named object against those (a score that is as high while searching cannot say "lift" on its own).
+The row "as in training" scores the instruction the training preprocessor hands the action pass (a
+sampled modal command, rephrased with probability `rephrase_prob`): what `--policy.match_token` sees.
 For a checkpoint trained with `--policy.match_token=true` it also prints whether the actions read the
 token: the behaviour-cloning loss on the same frames as recorded and with the scores of the frames on
 the named object and of those on another object exchanged (a policy that acts on the token loses much).
@@ -32,7 +34,7 @@ import pandas as pd
 import torch
 from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
-from lerobot.utils.constants import OBS_STATE
+from lerobot.utils.constants import OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
 
 from lerobot_fuse.match_token import contrastive_score
 from lerobot_fuse.policy.loading import load_policy_and_processors
@@ -132,19 +134,35 @@ def main() -> None:
                 per_type.append(
                     contrastive_score(model.contrastive, readouts, features, batch[COMMAND_MASK][:, k])
                 )
+            # The instruction the action pass gets in training: a sampled modal command, often rephrased.
+            per_type.append(
+                contrastive_score(
+                    model.contrastive,
+                    readouts,
+                    model.backbone.text_features(batch[OBS_LANGUAGE_TOKENS]),
+                    batch[OBS_LANGUAGE_ATTENTION_MASK].bool(),
+                )
+            )
             scores.append(torch.stack(per_type, dim=1))
-            valid.append(batch[COMMAND_VALID][:, list(CONTRASTIVE_COMMANDS)].bool())
+            valid.append(
+                torch.cat(
+                    [
+                        batch[COMMAND_VALID][:, list(CONTRASTIVE_COMMANDS)].bool(),
+                        torch.ones_like(batch[COMMAND_VALID][:, :1], dtype=torch.bool),
+                    ],
+                    dim=1,
+                )
+            )
     scores, valid = torch.cat(scores), torch.cat(valid)
     untouched_scores, scores, valid = scores[decided:], scores[:decided], valid[:decided]
     print(f"{'command':<24}{'AUC':>7}{'on target':>11}{'on other':>10}{'frames':>8}")
-    for column, k in enumerate(CONTRASTIVE_COMMANDS):
+    names = [COMMAND_ORDER[k] for k in CONTRASTIVE_COMMANDS] + ["as in training"]
+    for column, name in enumerate(names):
         keep = valid[:, column]
         if keep.sum() == 0 or positive[keep].all() or not positive[keep].any():
             continue
         s, p = scores[keep, column], positive[keep]
-        print(
-            f"{COMMAND_ORDER[k]:<24}{roc_auc(s, p):>7.3f}{s[p].mean():>11.3f}{s[~p].mean():>10.3f}{int(keep.sum()):>8}"
-        )
+        print(f"{name:<24}{roc_auc(s, p):>7.3f}{s[p].mean():>11.3f}{s[~p].mean():>10.3f}{int(keep.sum()):>8}")
     column = CONTRASTIVE_COMMANDS.index(SIMPLE_COMMAND)
     target_scores = scores[positive, column]
     both = torch.cat([target_scores, untouched_scores[:, column]])
