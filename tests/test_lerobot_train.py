@@ -203,17 +203,35 @@ def test_describe_command_matches_the_policy(trained_run, dataset_root):
 
 def test_a_hung_run_is_stopped_with_every_process_stack():
     # A parent and the child it started both sleep past the timeout, as torchrun and a stuck worker would.
-    child = "import time\ntime.sleep(120)"
+    # Both share one pipe, and SIGABRT reaches them at once: in 2026-12-18's CI their two stacks were
+    # written interleaved, character runs of one inside the other. The child therefore dumps its stack a
+    # moment later (its own SIGABRT handler waits, then aborts with faulthandler), and the parent sleeps
+    # only once the child runs, so that a slow start under load cannot beat the timeout.
+    child = (
+        "import faulthandler, os, signal, time\n"
+        "def dump_later(*_):\n"
+        "    time.sleep(2)\n"
+        "    faulthandler.disable()\n"
+        "    faulthandler.enable()\n"
+        "    os.abort()\n"
+        "signal.signal(signal.SIGABRT, dump_later)\n"
+        "print('child running', flush=True)\n"
+        "time.sleep(120)\n"
+    )
     parent = (
-        f"import subprocess, sys, time\nsubprocess.Popen([sys.executable, '-c', {child!r}])\ntime.sleep(120)"
+        "import subprocess, sys, time\n"
+        f"child = subprocess.Popen([sys.executable, '-c', {child!r}], stdout=subprocess.PIPE, text=True)\n"
+        "child.stdout.readline()\n"
+        "time.sleep(120)"
     )
     started = time.monotonic()
-    returncode, output = run_process_group([sys.executable, "-c", parent], dict(os.environ), timeout=5)
+    returncode, output = run_process_group([sys.executable, "-c", parent], dict(os.environ), timeout=20)
     assert returncode is None
-    assert time.monotonic() - started < 60
+    assert time.monotonic() - started < 75
     assert output.count("Fatal Python error: Aborted") == 2, output
-    # Each process's stack names the line it sleeps on: the parent's third, the child's second.
-    assert 'File "<string>", line 3' in output and 'File "<string>", line 2' in output, output
+    # Each stack names the line its process sleeps on: the parent's fourth, the child's ninth.
+    assert 'File "<string>", line 4 in <module>' in output, output
+    assert 'File "<string>", line 9 in <module>' in output, output
 
 
 def test_two_process_cpu_training_with_torchrun(backbone_dir, dataset_root, tmp_path):
