@@ -33,7 +33,8 @@ def run_process_group(command: list[str], env: dict[str, str], timeout: float) -
 
     On timeout every process of the session (torchrun's workers too) gets SIGABRT first, so that each
     Python process prints where it is stuck (`PYTHONFAULTHANDLER`), then SIGKILL; the exit code is then
-    None and the output holds those stacks.
+    None and the output holds those stacks. The processes are aborted one at a time: they share one
+    pipe, and aborted at once their stacks came out interleaved character by character (2026-12-18 CI).
     """
     env = {**env, "PYTHONFAULTHANDLER": "1"}
     with subprocess.Popen(
@@ -42,7 +43,10 @@ def run_process_group(command: list[str], env: dict[str, str], timeout: float) -
         try:
             output, _ = process.communicate(timeout=timeout)
         except subprocess.TimeoutExpired:
-            os.killpg(process.pid, signal.SIGABRT)
+            for pid in _session_members(process.pid):
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGABRT)
+                time.sleep(0.5)  # lets this process write its stack before the next one starts
             try:
                 output, _ = process.communicate(timeout=20)
             except subprocess.TimeoutExpired:
@@ -52,6 +56,17 @@ def run_process_group(command: list[str], env: dict[str, str], timeout: float) -
                 os.killpg(process.pid, signal.SIGKILL)  # a worker that outlived torchrun's agent
             return None, output
     return process.returncode, output
+
+
+def _session_members(session: int) -> list[int]:
+    """Process ids of the session `session` (Linux `/proc`), its leader first."""
+    members = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                if os.getsid(int(entry)) == session:
+                    members.append(int(entry))
+    return sorted(members, key=lambda pid: pid != session)
 
 
 def two_step_args(
@@ -203,21 +218,8 @@ def test_describe_command_matches_the_policy(trained_run, dataset_root):
 
 def test_a_hung_run_is_stopped_with_every_process_stack():
     # A parent and the child it started both sleep past the timeout, as torchrun and a stuck worker would.
-    # Both share one pipe, and SIGABRT reaches them at once: in 2026-12-18's CI their two stacks were
-    # written interleaved, character runs of one inside the other. The child therefore dumps its stack a
-    # moment later (its own SIGABRT handler waits, then aborts with faulthandler), and the parent sleeps
-    # only once the child runs, so that a slow start under load cannot beat the timeout.
-    child = (
-        "import faulthandler, os, signal, time\n"
-        "def dump_later(*_):\n"
-        "    time.sleep(2)\n"
-        "    faulthandler.disable()\n"
-        "    faulthandler.enable()\n"
-        "    os.abort()\n"
-        "signal.signal(signal.SIGABRT, dump_later)\n"
-        "print('child running', flush=True)\n"
-        "time.sleep(120)\n"
-    )
+    # The parent sleeps only once the child runs, so that both are in the session when the timeout comes.
+    child = "import time\nprint('child running', flush=True)\ntime.sleep(120)"
     parent = (
         "import subprocess, sys, time\n"
         f"child = subprocess.Popen([sys.executable, '-c', {child!r}], stdout=subprocess.PIPE, text=True)\n"
@@ -225,13 +227,13 @@ def test_a_hung_run_is_stopped_with_every_process_stack():
         "time.sleep(120)"
     )
     started = time.monotonic()
-    returncode, output = run_process_group([sys.executable, "-c", parent], dict(os.environ), timeout=20)
+    returncode, output = run_process_group([sys.executable, "-c", parent], dict(os.environ), timeout=10)
     assert returncode is None
-    assert time.monotonic() - started < 75
+    assert time.monotonic() - started < 60
     assert output.count("Fatal Python error: Aborted") == 2, output
-    # Each stack names the line its process sleeps on: the parent's fourth, the child's ninth.
+    # Each stack, whole, names the line its process sleeps on: the parent's fourth, the child's third.
     assert 'File "<string>", line 4 in <module>' in output, output
-    assert 'File "<string>", line 9 in <module>' in output, output
+    assert 'File "<string>", line 3 in <module>' in output, output
 
 
 def test_two_process_cpu_training_with_torchrun(backbone_dir, dataset_root, tmp_path):
