@@ -87,3 +87,32 @@ def table_path(tmp_path) -> str:
     from fuse_fixtures import language_table
 
     return str(language_table().save(tmp_path / "fuse_language.json"))
+
+
+@pytest.fixture(scope="session")
+def tabletop_fuse_checkpoint(backbone_dir, tmp_path_factory) -> Path:
+    """A FuSe checkpoint of the tiny backbone, trained 2 steps by examples/finetune_smolvla_base.py on
+    one recorded multisensory tabletop episode (64x64 cameras, the simulator's default sensors)."""
+    import subprocess
+
+    from lerobot_fuse.sim.recorder import record_dataset
+
+    root = tmp_path_factory.mktemp("tabletop_checkpoint")
+    record_dataset("tabletop", 1, root / "data", repo_id="sim/tabletop", progress=False)
+    out = root / "train"
+    command = [
+        sys.executable,
+        str(Path(__file__).resolve().parents[1] / "examples" / "finetune_smolvla_base.py"),
+        "--dataset-repo-id=sim/tabletop",
+        f"--dataset-root={root / 'data'}",
+        f"--output-dir={out}",
+        f"--tiny-backbone={backbone_dir}",
+        "steps=2",
+        "save_freq=2",
+        "log_freq=1",
+    ]
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "USE_TF": "0", "TOKENIZERS_PARALLELISM": "false"}
+    result = subprocess.run(command, capture_output=True, text=True, env=env, timeout=600)
+    assert result.returncode == 0, (result.stdout + result.stderr)[-3000:]
+    assert "loss_generative:" in result.stdout + result.stderr
+    return out / "checkpoints" / "last" / "pretrained_model"

@@ -4,10 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import os
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -22,29 +19,9 @@ def load_example(name: str):
     return module
 
 
-@pytest.fixture(scope="module")
-def checkpoint(backbone_dir, tmp_path_factory) -> Path:
-    from lerobot_fuse.sim.recorder import record_dataset
-
-    root = tmp_path_factory.mktemp("examples")
-    record_dataset("tabletop", 1, root / "data", repo_id="sim/tabletop", progress=False)
-    out = root / "train"
-    command = [
-        sys.executable,
-        str(EXAMPLES / "finetune_smolvla_base.py"),
-        "--dataset-repo-id=sim/tabletop",
-        f"--dataset-root={root / 'data'}",
-        f"--output-dir={out}",
-        f"--tiny-backbone={backbone_dir}",
-        "steps=2",
-        "save_freq=2",
-        "log_freq=1",
-    ]
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "USE_TF": "0", "TOKENIZERS_PARALLELISM": "false"}
-    result = subprocess.run(command, capture_output=True, text=True, env=env, timeout=600)
-    assert result.returncode == 0, (result.stdout + result.stderr)[-3000:]
-    assert "loss_generative:" in result.stdout + result.stderr
-    return out / "checkpoints" / "last" / "pretrained_model"
+@pytest.fixture
+def checkpoint(tabletop_fuse_checkpoint) -> Path:
+    return tabletop_fuse_checkpoint
 
 
 def test_finetune_example_prints_the_paper_run_from_smolvla_base(capsys):

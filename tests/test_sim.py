@@ -712,6 +712,77 @@ def test_record_perturbation_pushes_long_moves_and_keeps_the_experts_action(tmp_
         record_dataset("tabletop", 1, tmp_path / "bad", perturbation=-1.0, **kwargs)
 
 
+def test_tabletop_expert_action_makes_the_plans_moves_and_recovers_from_any_state():
+    from lerobot_fuse.sim.expert import CLOSED, OPEN, tabletop_expert_action
+
+    env = FuseSimEnv(task="tabletop", sensors="vision", camera_height=32, camera_width=32)
+    pushes = np.random.default_rng(0)
+    for seed in range(20):
+        observation, _ = env.reset(seed=seed)
+        expert = ScriptedExpert(seed=seed, noise=0.0)
+        expert.reset(env, seed=seed)
+        follows_plan, done, info = True, False, {}
+        while not done:
+            action = tabletop_expert_action(env)
+            if follows_plan:  # along the plan's own path, up to its first close, the same moves
+                np.testing.assert_allclose(action, expert.act(observation), atol=1e-6)
+                follows_plan = action[6] != CLOSED
+            if seed >= 10 and pushes.random() < 0.3:  # half the scenes: pushed and the gripper toggled
+                action = action.copy()
+                action[:3] += pushes.normal(0.0, 0.02, 3).astype(np.float32)
+                action[6] = float(pushes.random() < 0.5)
+                follows_plan = False
+            observation, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+        assert info["is_success"], f"seed {seed}: the state-only expert did not lift the target"
+    # Holding another object low over the table: let go and rise.
+    env.reset(seed=0)
+    env.unwrapped.position = np.array([0.0, 0.0, 0.03], np.float32)
+    env.unwrapped.held = next(i for i in range(len(env.scene.objects)) if i != env.scene.target_index)
+    action = tabletop_expert_action(env)
+    assert action[6] == OPEN and action[2] > 0
+    env = FuseSimEnv(task="bag", sensors="all")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="expected a 'tabletop' scene, found 'bag'"):
+        tabletop_expert_action(env)
+
+
+def test_record_with_a_policy_executes_its_actions_and_records_the_experts_labels(
+    tmp_path, tabletop_fuse_checkpoint
+):
+    import pandas as pd
+
+    from lerobot_fuse.sim.expert import tabletop_expert_action
+    from lerobot_fuse.sim.recorder import record_dataset
+
+    def episodes(root):
+        data = pd.concat(pd.read_parquet(f) for f in sorted((root / "data").rglob("*.parquet")))
+        for _, episode in data.groupby("episode_index"):
+            yield np.stack(episode["observation.state"].to_numpy()), np.stack(episode["action"].to_numpy())
+
+    kwargs = dict(policy=tabletop_fuse_checkpoint, progress=False, seed=7, episode_length=6)
+    summary = record_dataset("tabletop", 2, tmp_path / "policy", **kwargs)
+    # An untrained policy fails, and its episodes are kept anyway: they are what DAgger needs.
+    assert summary.episodes == 2 and summary.policy_successes == 0 and summary.failed_attempts == 0
+    moved_off_label = []
+    for state, action in episodes(tmp_path / "policy"):
+        made = np.diff(state[:, :3], axis=0)
+        moved_off_label.append(np.abs(made - np.clip(action[:-1, :3], -0.05, 0.05)).max(axis=1) > 1e-3)
+    assert np.concatenate(moved_off_label).all()  # every step was the policy's, not the label's
+    # With the expert executing every step, the labels are exactly the state-only expert's actions.
+    record_dataset("tabletop", 2, tmp_path / "expert", expert_share=1.0, **kwargs)
+    env = FuseSimEnv(task="tabletop", sensors="all", instruction="simple", episode_length=6)
+    for episode, (_, action) in enumerate(episodes(tmp_path / "expert")):
+        env.reset(seed=7 + episode)
+        for label in action:
+            np.testing.assert_allclose(label, tabletop_expert_action(env), atol=1e-6)
+            env.step(label)
+    with pytest.raises(ValueError, match="needs task 'tabletop', found 'bag'"):
+        record_dataset("bag", 1, tmp_path / "bag", **kwargs)
+    with pytest.raises(ValueError, match="'expert_share' must be in"):
+        record_dataset("tabletop", 1, tmp_path / "share", policy=tabletop_fuse_checkpoint, expert_share=2.0)
+
+
 def test_start_spread_widens_the_start_box_and_keeps_the_default_stream():
     from lerobot_fuse.sim.env import HOME
 

@@ -97,12 +97,16 @@ def _record(args: argparse.Namespace) -> int:
         vcodec=args.vcodec,
         perturbation=args.perturbation,
         bag_search=args.bag_search,
+        policy=args.policy,
+        expert_share=args.expert_share,
         **_env_kwargs(args),
     )
     print(
         f"wrote {summary.episodes} episodes, {summary.frames} frames to {summary.root} "
         f"({summary.frames_per_second:.1f} frames/s, {summary.failed_attempts} failed attempts skipped)"
     )
+    if summary.policy_successes is not None:
+        print(f"the policy succeeded in {summary.policy_successes} of {summary.episodes} episodes")
     return 0
 
 
@@ -146,6 +150,19 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         default="random",
         help="bag: the expert feels the pockets in random order (default) or left to right, leaving a "
         "wrong pocket straight for the next (a one-frame policy can imitate only the latter)",
+    )
+    record.add_argument(
+        "--policy",
+        default=None,
+        metavar="CHECKPOINT",
+        help="tabletop: this policy checkpoint acts and the expert labels every state it reaches (DAgger); "
+        "every episode is kept",
+    )
+    record.add_argument(
+        "--expert-share",
+        type=float,
+        default=0.0,
+        help="with --policy: probability that a step executes the expert's action instead (default 0)",
     )
     record.set_defaults(func=_record)
 

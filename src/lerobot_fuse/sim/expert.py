@@ -30,6 +30,8 @@ BAG_PROBE_HEIGHT = 0.015
 LIFT_TARGET = 0.2
 PRESS_HEIGHT = 0.008
 OPEN, CLOSED = 1.0, 0.0
+REACHED = 0.003  # metres: how close `PlanPolicy` must come to a waypoint before taking the next
+DESCENT_RADIUS = 0.02  # metres: below the approach height and this close, correct on the way down
 
 
 @dataclass
@@ -166,7 +168,7 @@ class PlanPolicy:
                     return np.array([0, 0, 0, 0, 0, 0, env.opening], np.float32)
             waypoint = self._waypoint
             error = waypoint.position - env.position
-            reached = np.linalg.norm(error) < 0.003 and abs(env.opening - waypoint.gripper) < 0.05
+            reached = np.linalg.norm(error) < REACHED and abs(env.opening - waypoint.gripper) < 0.05
             if reached and waypoint.wait <= 0:
                 self._waypoint = None
                 continue
@@ -195,6 +197,51 @@ class PlanPolicy:
 
 def _grasp_height(placed) -> float:
     return float(max(0.01, placed.position[2] + placed.spec.height * 0.5))
+
+
+def tabletop_expert_action(env: FuseSimEnv) -> np.ndarray:
+    """What the tabletop expert does from the simulator's current state, whatever led there.
+
+    `ScriptedExpert` follows a plan it made at reset, so it can only act along its own path. This
+    reads the phase from the state instead (holding the target: lift; holding another object: let go
+    and rise; at the grasp pose: close; above the target or already low and near it: descend open;
+    otherwise: go above the target), with the plan's waypoints, controller and `REACHED` tolerance.
+    From the expert's own start it makes the same moves as the plan; from the states a policy
+    visits it labels the way back (DAgger, Ross et al. 2011; `record_dataset(policy=...)`).
+
+    Args:
+        env: A `FuseSimEnv` (wrapped or not) on a tabletop scene.
+
+    Returns:
+        The action, float32 (7,).
+
+    Raises:
+        ValueError: The scene is not a tabletop scene.
+    """
+    env = env.unwrapped
+    scene = env.scene
+    if scene.task != "tabletop":
+        raise ValueError(f"tabletop_expert_action: expected a 'tabletop' scene, found {scene.task!r}")
+    placed = scene.objects[scene.target_index]
+    target_xy = np.asarray(placed.position[:2], np.float32)
+    grasp_pose = np.array([target_xy[0], target_xy[1], _grasp_height(placed)], np.float32)
+    position = np.asarray(env.position, np.float32)
+    if env.held == scene.target_index:
+        goal, gripper = np.array([position[0], position[1], LIFT_TARGET], np.float32), CLOSED
+    elif env.held is not None:
+        goal, gripper = np.array([position[0], position[1], APPROACH_HEIGHT], np.float32), OPEN
+    else:
+        off_target = float(np.linalg.norm(position[:2] - target_xy))
+        low = position[2] < APPROACH_HEIGHT - REACHED
+        if float(np.linalg.norm(position - grasp_pose)) < REACHED:
+            goal, gripper = grasp_pose, CLOSED
+        elif off_target < REACHED or (low and off_target < DESCENT_RADIUS):
+            goal, gripper = grasp_pose, OPEN
+        else:
+            goal, gripper = np.array([target_xy[0], target_xy[1], APPROACH_HEIGHT], np.float32), OPEN
+    translation = np.clip(goal - position, -MAX_TRANSLATION, MAX_TRANSLATION)
+    rotation = np.clip(-env.rpy, -0.3, 0.3)
+    return np.concatenate([translation, rotation, [gripper]]).astype(np.float32)
 
 
 def resolve_button(scene: Scene, instruction: str) -> int:

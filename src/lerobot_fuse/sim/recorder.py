@@ -8,7 +8,8 @@ tactile frames, backgrounds and audio go to sensor files beside the parquet rows
 `rows` layout keeps them as parquet columns, as earlier versions did.
 The vision-only variant, for pretraining a backbone on the same scenes, keeps cameras, state, action
 and the simple instruction only. Episode `i` is recorded from `env.reset(seed=seed + attempt)`, so a
-seed fixes the whole data set.
+seed fixes the whole data set. With a `policy`, the policy acts and the expert labels each state it
+reaches (DAgger), for the tabletop task.
 """
 
 from __future__ import annotations
@@ -25,13 +26,45 @@ from lerobot_fuse.language import LANGUAGE_TABLE_PATH, NUM_COMMANDS, Instruction
 from lerobot_fuse.sensor_files import SensorFiles, default_sensor_keys, split_features
 from lerobot_fuse.sim.env import ACTION_DIM, FPS, FuseSimEnv
 from lerobot_fuse.sim.env_config import AUDIO_KEYS, TACTILE_KEYS
-from lerobot_fuse.sim.expert import ScriptedExpert
+from lerobot_fuse.sim.expert import ScriptedExpert, tabletop_expert_action
 
 STATE_NAMES = ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]
 ACTION_NAMES = ["delta_x", "delta_y", "delta_z", "delta_roll", "delta_pitch", "delta_yaw", "gripper"]
 IMAGE_NAMES = ["height", "width", "channel"]
 LAYOUTS = ("sensor_files", "rows")
 PERTURBED_MOVE = 0.02  # metres: only moves longer than this (transit, not the final approach) are pushed
+
+
+class PolicyActor:
+    """A policy checkpoint driving `fuse_sim`, observation in, simulator action out.
+
+    Args:
+        checkpoint: A checkpoint directory (``.../pretrained_model``) of any LeRobot policy type.
+        task: The simulator task (sets the env processors, as `lerobot-eval --env.task` does).
+    """
+
+    def __init__(self, checkpoint: str | Path, task: str) -> None:
+        from lerobot_fuse.policy.loading import load_policy_and_processors
+        from lerobot_fuse.sim.env_config import FuseSimEnvConfig
+
+        self.policy, self.preprocessor, self.postprocessor = load_policy_and_processors(checkpoint)
+        self.env_preprocessor, self.env_postprocessor = FuseSimEnvConfig(task=task).get_env_processors()
+
+    def reset(self) -> None:
+        """Clears the policy's action queue (a new episode)."""
+        self.policy.reset()
+
+    def act(self, observation: dict, instruction: str) -> np.ndarray:
+        """The policy's action (float32 (7,)) for one unbatched simulator observation."""
+        import torch
+
+        from lerobot_fuse.recipes.evaluation import _policy_input
+
+        batch = _policy_input(observation, self.env_preprocessor, self.preprocessor, instruction)
+        with torch.no_grad():
+            action = self.postprocessor(self.policy.select_action(batch))
+        action = self.env_postprocessor({"action": action})["action"]
+        return action[0].cpu().numpy().astype(np.float32)
 
 
 @dataclass
@@ -43,6 +76,7 @@ class RecordingSummary:
     frames: int
     failed_attempts: int
     seconds: float
+    policy_successes: int | None = None  # with a `policy`: the episodes it succeeded in
 
     @property
     def frames_per_second(self) -> float:
@@ -139,6 +173,8 @@ def record_dataset(
     layout: str = "sensor_files",
     perturbation: float = 0.0,
     bag_search: str = "random",
+    policy: str | Path | None = None,
+    expert_share: float = 0.0,
     **env_kwargs,
 ) -> RecordingSummary:
     """Records `episodes` expert episodes of `task` into a new LeRobotDataset at `root`.
@@ -161,6 +197,13 @@ def record_dataset(
             policy that drifts needs (DART, Laskey et al. 2017); 0 records the plain expert.
         bag_search: The expert's search of the bag's pockets, "random" or "in_order" (see
             `ScriptedExpert`).
+        policy: A policy checkpoint (``.../pretrained_model``) that *acts* while the expert only labels:
+            every frame records what the expert would do from the state the policy reached
+            (`tabletop_expert_action`), so the data show the way back from a policy's own mistakes
+            (DAgger, Ross et al. 2011). Every episode is kept, failures included. Tabletop only: the
+            other tasks' experts need their plan's memory (the pockets already felt, the button pressed).
+        expert_share: With `policy`, the probability that a step executes the expert's action instead of
+            the policy's (DAgger's beta; 0, the default, lets the policy drive every step).
         **env_kwargs: Further `FuseSimEnv` arguments (resolutions, sample rate, objects, ...).
 
     Returns:
@@ -176,6 +219,13 @@ def record_dataset(
         raise ValueError(f"record_dataset: 'episodes' must be at least 1, found {episodes}")
     if not perturbation >= 0:
         raise ValueError(f"record_dataset: 'perturbation' must be >= 0 metres, found {perturbation}")
+    if policy is not None and task != "tabletop":
+        raise ValueError(
+            f"record_dataset: 'policy' (expert labels of a policy's states) needs task 'tabletop', "
+            f"found {task!r}: only the tabletop expert can act from any state"
+        )
+    if not 0.0 <= expert_share <= 1.0:
+        raise ValueError(f"record_dataset: 'expert_share' must be in [0, 1], found {expert_share}")
     root = Path(root)
     if root.exists() and any(root.iterdir()):
         raise FileExistsError(f"record_dataset: output directory {root} exists and is not empty")
@@ -186,6 +236,8 @@ def record_dataset(
     # leaves them out, so the simulator always renders every sensor.
     env = FuseSimEnv(task=task, sensors="all", **env_kwargs)
     expert = ScriptedExpert(seed=seed, bag_search=bag_search)
+    actor = None if policy is None else PolicyActor(policy, task)
+    keep_failures = keep_failures or actor is not None
     features = dataset_features(env, vision_only)
     file_keys = set(default_sensor_keys(features)) if layout == "sensor_files" else set()
     row_features, file_features = split_features(features, file_keys)
@@ -206,7 +258,7 @@ def record_dataset(
         sensor_files = SensorFiles(root)
     language: dict[str, InstructionEntry] = {}
     start = time.perf_counter()
-    frames_written = failed = attempt = 0
+    frames_written = failed = attempt = policy_successes = 0
     bar = tqdm(total=episodes, desc=f"recording fuse_sim/{task}", unit="episode", disable=not progress)
     with contextlib.ExitStack() as stack:
         stack.callback(dataset.finalize)
@@ -223,17 +275,24 @@ def record_dataset(
             expert.reset(env, seed=episode_seed)
             pushes = np.random.default_rng([episode_seed, 1])
             simple = env.task
+            if actor is not None:
+                actor.reset()
             buffer = []
             terminated = truncated = False
             info: dict = {}
             while not (terminated or truncated):
-                action = expert.act(observation)
+                if actor is None:
+                    action = executed = expert.act(observation)
+                else:
+                    action = tabletop_expert_action(env)
+                    policy_action = actor.act(observation, env.scene.instruction)
+                    executed = action if pushes.random() < expert_share else policy_action
                 buffer.append(observation_to_frame(observation, action, simple, vision_only))
-                executed = action
-                if perturbation > 0 and np.linalg.norm(action[:3]) > PERTURBED_MOVE:
-                    executed = action.copy()
+                if perturbation > 0 and np.linalg.norm(executed[:3]) > PERTURBED_MOVE:
+                    executed = executed.copy()
                     executed[:3] += pushes.normal(0.0, perturbation, 3).astype(np.float32)
                 observation, _, terminated, truncated, info = env.step(executed)
+            policy_successes += bool(info.get("is_success"))
             if not info.get("is_success") and not keep_failures:
                 failed += 1
                 continue
@@ -264,4 +323,6 @@ def record_dataset(
         seconds,
     )
     assert all(len(e.commands) == NUM_COMMANDS for e in language.values())
-    return RecordingSummary(root, episodes, frames_written, failed, seconds)
+    return RecordingSummary(
+        root, episodes, frames_written, failed, seconds, policy_successes if actor is not None else None
+    )
