@@ -777,6 +777,22 @@ def test_record_with_a_policy_executes_its_actions_and_records_the_experts_label
         for label in action:
             np.testing.assert_allclose(label, tabletop_expert_action(env), atol=1e-6)
             env.step(label)
+    # Takeovers: from every state where the policy draws a chunk, the expert drives a copy; inside each
+    # takeover episode the motion is exactly its labels, and takeovers too short to keep are dropped.
+    replan = json.loads((tabletop_fuse_checkpoint / "config.json").read_text())["n_action_steps"]
+    length, takeover = 9, 4
+    summary = record_dataset(
+        "tabletop", 2, tmp_path / "takeover", takeover_steps=takeover, **{**kwargs, "episode_length": length}
+    )
+    kept_per_rollout = sum(min(takeover, length - start) >= 4 for start in range(0, length, replan))
+    assert summary.episodes == 2 * kept_per_rollout > 0
+    for state, action in episodes(tmp_path / "takeover"):
+        assert len(action) == takeover
+        np.testing.assert_allclose(
+            np.diff(state[:, :3], axis=0), np.clip(action[:-1, :3], -0.05, 0.05), atol=1e-5
+        )
+    with pytest.raises(ValueError, match="'takeover_steps' must be >= 0 and needs a 'policy'"):
+        record_dataset("tabletop", 1, tmp_path / "no_policy", takeover_steps=4)
     with pytest.raises(ValueError, match="needs task 'tabletop', found 'bag'"):
         record_dataset("bag", 1, tmp_path / "bag", **kwargs)
     with pytest.raises(ValueError, match="'expert_share' must be in"):

@@ -99,6 +99,7 @@ def _record(args: argparse.Namespace) -> int:
         bag_search=args.bag_search,
         policy=args.policy,
         expert_share=args.expert_share,
+        takeover_steps=args.takeover_steps,
         **_env_kwargs(args),
     )
     print(
@@ -106,7 +107,7 @@ def _record(args: argparse.Namespace) -> int:
         f"({summary.frames_per_second:.1f} frames/s, {summary.failed_attempts} failed attempts skipped)"
     )
     if summary.policy_successes is not None:
-        print(f"the policy succeeded in {summary.policy_successes} of {summary.episodes} episodes")
+        print(f"the policy succeeded in {summary.policy_successes} of its {args.episodes} rollouts")
     return 0
 
 
@@ -163,6 +164,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         type=float,
         default=0.0,
         help="with --policy: probability that a step executes the expert's action instead (default 0)",
+    )
+    record.add_argument(
+        "--takeover-steps",
+        type=int,
+        default=0,
+        metavar="N",
+        help="with --policy: wherever the policy draws a new action chunk, the expert drives a copy of the "
+        "simulator for up to N steps, each takeover its own episode (what chunked policies need; default 0: "
+        "label every visited state)",
     )
     record.set_defaults(func=_record)
 

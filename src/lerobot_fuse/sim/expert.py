@@ -31,7 +31,6 @@ LIFT_TARGET = 0.2
 PRESS_HEIGHT = 0.008
 OPEN, CLOSED = 1.0, 0.0
 REACHED = 0.003  # metres: how close `PlanPolicy` must come to a waypoint before taking the next
-DESCENT_RADIUS = 0.02  # metres: below the approach height and this close, correct on the way down
 
 
 @dataclass
@@ -204,8 +203,9 @@ def tabletop_expert_action(env: FuseSimEnv) -> np.ndarray:
 
     `ScriptedExpert` follows a plan it made at reset, so it can only act along its own path. This
     reads the phase from the state instead (holding the target: lift; holding another object: let go
-    and rise; at the grasp pose: close; above the target or already low and near it: descend open;
-    otherwise: go above the target), with the plan's waypoints, controller and `REACHED` tolerance.
+    and rise; at the grasp pose: close; above the target or already below the approach height: head
+    for the grasp pose open; otherwise: go above the target), with the plan's waypoints, controller and
+    `REACHED` tolerance.
     From the expert's own start it makes the same moves as the plan; from the states a policy
     visits it labels the way back (DAgger, Ross et al. 2011; `record_dataset(policy=...)`).
 
@@ -231,11 +231,11 @@ def tabletop_expert_action(env: FuseSimEnv) -> np.ndarray:
     elif env.held is not None:
         goal, gripper = np.array([position[0], position[1], APPROACH_HEIGHT], np.float32), OPEN
     else:
-        off_target = float(np.linalg.norm(position[:2] - target_xy))
+        above_target = float(np.linalg.norm(position[:2] - target_xy)) < REACHED
         low = position[2] < APPROACH_HEIGHT - REACHED
         if float(np.linalg.norm(position - grasp_pose)) < REACHED:
             goal, gripper = grasp_pose, CLOSED
-        elif off_target < REACHED or (low and off_target < DESCENT_RADIUS):
+        elif above_target or low:  # once low, correct on the way down rather than rise again
             goal, gripper = grasp_pose, OPEN
         else:
             goal, gripper = np.array([target_xy[0], target_xy[1], APPROACH_HEIGHT], np.float32), OPEN

@@ -15,6 +15,7 @@ reaches (DAgger), for the tabletop task.
 from __future__ import annotations
 
 import contextlib
+import copy
 import logging
 import time
 from dataclasses import dataclass
@@ -32,7 +33,21 @@ STATE_NAMES = ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]
 ACTION_NAMES = ["delta_x", "delta_y", "delta_z", "delta_roll", "delta_pitch", "delta_yaw", "gripper"]
 IMAGE_NAMES = ["height", "width", "channel"]
 LAYOUTS = ("sensor_files", "rows")
+MIN_TAKEOVER_FRAMES = 4  # shorter takeovers are dropped (LeRobot's video concatenation fails on 1 frame)
 PERTURBED_MOVE = 0.02  # metres: only moves longer than this (transit, not the final approach) are pushed
+
+
+def _takeover(env: FuseSimEnv, observation: dict, steps: int, task: str, vision_only: bool) -> list[dict]:
+    """Frames of the state-only tabletop expert driving a copy of `env` from its current state."""
+    twin = copy.deepcopy(env)
+    frames = []
+    for _ in range(steps):
+        action = tabletop_expert_action(twin)
+        frames.append(observation_to_frame(observation, action, task, vision_only))
+        observation, _, terminated, truncated, _ = twin.step(action)
+        if terminated or truncated:
+            break
+    return frames
 
 
 class PolicyActor:
@@ -49,6 +64,8 @@ class PolicyActor:
 
         self.policy, self.preprocessor, self.postprocessor = load_policy_and_processors(checkpoint)
         self.env_preprocessor, self.env_postprocessor = FuseSimEnvConfig(task=task).get_env_processors()
+        # The policy draws a new action chunk every `n_action_steps` steps (LeRobot's action queue).
+        self.replan_every = int(getattr(self.policy.config, "n_action_steps", 1) or 1)
 
     def reset(self) -> None:
         """Clears the policy's action queue (a new episode)."""
@@ -76,7 +93,7 @@ class RecordingSummary:
     frames: int
     failed_attempts: int
     seconds: float
-    policy_successes: int | None = None  # with a `policy`: the episodes it succeeded in
+    policy_successes: int | None = None  # with a `policy`: how many of its rollouts succeeded
 
     @property
     def frames_per_second(self) -> float:
@@ -175,6 +192,7 @@ def record_dataset(
     bag_search: str = "random",
     policy: str | Path | None = None,
     expert_share: float = 0.0,
+    takeover_steps: int = 0,
     **env_kwargs,
 ) -> RecordingSummary:
     """Records `episodes` expert episodes of `task` into a new LeRobotDataset at `root`.
@@ -204,6 +222,13 @@ def record_dataset(
             other tasks' experts need their plan's memory (the pockets already felt, the button pressed).
         expert_share: With `policy`, the probability that a step executes the expert's action instead of
             the policy's (DAgger's beta; 0, the default, lets the policy drive every step).
+        takeover_steps: With `policy`, instead of labelling each visited state: at every state where the
+            policy draws a new action chunk, the expert drives a copy of the simulator from there for up
+            to this many steps, and each such takeover is written as its own episode (shorter than
+            `MIN_TAKEOVER_FRAMES` are dropped). A chunk-predicting policy needs this: the labels of
+            consecutive visited states all point at the same goal from states the policy, not the
+            expert, produced, so the chunk they form overshoots (docs/reproduce.md rows 61-63).
+            0 (the default) labels every visited state.
         **env_kwargs: Further `FuseSimEnv` arguments (resolutions, sample rate, objects, ...).
 
     Returns:
@@ -223,6 +248,11 @@ def record_dataset(
         raise ValueError(
             f"record_dataset: 'policy' (expert labels of a policy's states) needs task 'tabletop', "
             f"found {task!r}: only the tabletop expert can act from any state"
+        )
+    if takeover_steps < 0 or (takeover_steps and policy is None):
+        raise ValueError(
+            f"record_dataset: 'takeover_steps' must be >= 0 and needs a 'policy', found {takeover_steps} "
+            f"with policy={policy!r}"
         )
     if not 0.0 <= expert_share <= 1.0:
         raise ValueError(f"record_dataset: 'expert_share' must be in [0, 1], found {expert_share}")
@@ -258,7 +288,7 @@ def record_dataset(
         sensor_files = SensorFiles(root)
     language: dict[str, InstructionEntry] = {}
     start = time.perf_counter()
-    frames_written = failed = attempt = policy_successes = 0
+    frames_written = failed = attempt = policy_successes = written = 0
     bar = tqdm(total=episodes, desc=f"recording fuse_sim/{task}", unit="episode", disable=not progress)
     with contextlib.ExitStack() as stack:
         stack.callback(dataset.finalize)
@@ -277,14 +307,18 @@ def record_dataset(
             simple = env.task
             if actor is not None:
                 actor.reset()
-            buffer = []
+            buffer: list[dict] = []
+            takeovers: list[list[dict]] = []
             terminated = truncated = False
             info: dict = {}
+            step = 0
             while not (terminated or truncated):
                 if actor is None:
                     action = executed = expert.act(observation)
                 else:
                     action = tabletop_expert_action(env)
+                    if takeover_steps and step % actor.replan_every == 0:
+                        takeovers.append(_takeover(env, observation, takeover_steps, simple, vision_only))
                     policy_action = actor.act(observation, env.scene.instruction)
                     executed = action if pushes.random() < expert_share else policy_action
                 buffer.append(observation_to_frame(observation, action, simple, vision_only))
@@ -292,21 +326,26 @@ def record_dataset(
                     executed = executed.copy()
                     executed[:3] += pushes.normal(0.0, perturbation, 3).astype(np.float32)
                 observation, _, terminated, truncated, info = env.step(executed)
+                step += 1
             policy_successes += bool(info.get("is_success"))
             if not info.get("is_success") and not keep_failures:
                 failed += 1
                 continue
-            for frame in buffer:
-                dataset.add_frame({k: v for k, v in frame.items() if k not in file_keys})
-            dataset.save_episode(parallel_encoding=False)
-            if sensor_files is not None:
-                episode_index = dataset.meta.total_episodes - 1
-                sensor_files.write_episode(
-                    episode_index, {key: np.stack([frame[key] for frame in buffer]) for key in file_keys}
-                )
+            for frames in takeovers if takeover_steps else [buffer]:
+                if len(frames) < MIN_TAKEOVER_FRAMES and takeover_steps:
+                    continue
+                for frame in frames:
+                    dataset.add_frame({k: v for k, v in frame.items() if k not in file_keys})
+                dataset.save_episode(parallel_encoding=False)
+                if sensor_files is not None:
+                    episode_index = dataset.meta.total_episodes - 1
+                    sensor_files.write_episode(
+                        episode_index, {key: np.stack([frame[key] for frame in frames]) for key in file_keys}
+                    )
+                frames_written += len(frames)
+                written += 1
             if not vision_only:
                 merge_entry(language, env.scene.language_entry(), simple)
-            frames_written += len(buffer)
             recorded += 1
             bar.update(1)
             bar.set_postfix(frames=frames_written, failed=failed)
@@ -316,7 +355,7 @@ def record_dataset(
     seconds = time.perf_counter() - start
     logging.getLogger(__name__).info(
         "wrote %d episodes (%d frames, %d failed attempts skipped) to %s in %.1f s",
-        episodes,
+        written,
         frames_written,
         failed,
         root,
@@ -324,5 +363,5 @@ def record_dataset(
     )
     assert all(len(e.commands) == NUM_COMMANDS for e in language.values())
     return RecordingSummary(
-        root, episodes, frames_written, failed, seconds, policy_successes if actor is not None else None
+        root, written, frames_written, failed, seconds, policy_successes if actor is not None else None
     )
