@@ -1,6 +1,7 @@
 """Draws docs/backbone_seeds.png from docs/backbone_seeds.json: success per backbone seed and recipe.
 
-Usage: python docs/plot_backbone_seeds.py docs/backbone_seeds.json docs/backbone_seeds.png
+Usage: python docs/plot_backbone_seeds.py docs/backbone_seeds.json docs/backbone_seeds.png (also
+docs/dagger_tabletop.json -> docs/dagger_tabletop.png)
 
 The JSON holds {"setting": str, "recipes": {recipe: {backbone seed: [successes, episodes]}}}; each bar is
 one `lerobot-eval` on 50 new scenes with its 95% Wilson interval.
