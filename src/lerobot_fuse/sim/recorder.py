@@ -318,10 +318,13 @@ def record_dataset(
                 else:
                     action = tabletop_expert_action(env)
                     if takeover_steps and step % actor.replan_every == 0:
-                        takeovers.append(_takeover(env, observation, takeover_steps, simple, vision_only))
+                        takeover = _takeover(env, observation, takeover_steps, simple, vision_only)
+                        if len(takeover) >= MIN_TAKEOVER_FRAMES:
+                            takeovers.append(takeover)
                     policy_action = actor.act(observation, env.scene.instruction)
                     executed = action if pushes.random() < expert_share else policy_action
-                buffer.append(observation_to_frame(observation, action, simple, vision_only))
+                if not takeover_steps:  # with takeovers, only they are written
+                    buffer.append(observation_to_frame(observation, action, simple, vision_only))
                 if perturbation > 0 and np.linalg.norm(executed[:3]) > PERTURBED_MOVE:
                     executed = executed.copy()
                     executed[:3] += pushes.normal(0.0, perturbation, 3).astype(np.float32)
@@ -332,8 +335,6 @@ def record_dataset(
                 failed += 1
                 continue
             for frames in takeovers if takeover_steps else [buffer]:
-                if len(frames) < MIN_TAKEOVER_FRAMES and takeover_steps:
-                    continue
                 for frame in frames:
                     dataset.add_frame({k: v for k, v in frame.items() if k not in file_keys})
                 dataset.save_episode(parallel_encoding=False)
