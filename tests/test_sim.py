@@ -791,6 +791,22 @@ def test_record_with_a_policy_executes_its_actions_and_records_the_experts_label
         np.testing.assert_allclose(
             np.diff(state[:, :3], axis=0), np.clip(action[:-1, :3], -0.05, 0.05), atol=1e-5
         )
+    # Replanning every step (`n_action_steps=1`, as `lerobot-eval --policy.n_action_steps=1`): the policy
+    # draws a chunk at every state, so a takeover starts from each one.
+    assert replan > 1
+    summary = record_dataset(
+        "tabletop",
+        2,
+        tmp_path / "replan",
+        takeover_steps=takeover,
+        n_action_steps=1,
+        **{**kwargs, "episode_length": length},
+    )
+    assert summary.episodes == 2 * sum(min(takeover, length - start) >= 4 for start in range(length))
+    with pytest.raises(ValueError, match=r"'n_action_steps' must be in \[1, chunk_size=4\]"):
+        record_dataset("tabletop", 1, tmp_path / "long_queue", n_action_steps=5, **kwargs)
+    with pytest.raises(ValueError, match="'n_action_steps' \\(1\\) needs a 'policy'"):
+        record_dataset("tabletop", 1, tmp_path / "no_policy_steps", n_action_steps=1)
     with pytest.raises(ValueError, match="'takeover_steps' must be >= 0 and needs a 'policy'"):
         record_dataset("tabletop", 1, tmp_path / "no_policy", takeover_steps=4)
     with pytest.raises(ValueError, match="needs task 'tabletop', found 'bag'"):

@@ -100,6 +100,7 @@ def _record(args: argparse.Namespace) -> int:
         policy=args.policy,
         expert_share=args.expert_share,
         takeover_steps=args.takeover_steps,
+        n_action_steps=args.n_action_steps,
         **_env_kwargs(args),
     )
     print(
@@ -173,6 +174,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="with --policy: wherever the policy draws a new action chunk, the expert drives a copy of the "
         "simulator for up to N steps, each takeover its own episode (what chunked policies need; default 0: "
         "label every visited state)",
+    )
+    record.add_argument(
+        "--n-action-steps",
+        type=int,
+        default=None,
+        metavar="N",
+        help="with --policy: actions executed per drawn chunk instead of the checkpoint's (as "
+        "lerobot-eval --policy.n_action_steps; 1 replans every step)",
     )
     record.set_defaults(func=_record)
 

@@ -56,14 +56,25 @@ class PolicyActor:
     Args:
         checkpoint: A checkpoint directory (``.../pretrained_model``) of any LeRobot policy type.
         task: The simulator task (sets the env processors, as `lerobot-eval --env.task` does).
+        n_action_steps: Actions executed per drawn chunk, instead of the checkpoint's (as
+            `lerobot-eval --policy.n_action_steps` overrides it; 1 draws a new chunk every step).
     """
 
-    def __init__(self, checkpoint: str | Path, task: str) -> None:
+    def __init__(self, checkpoint: str | Path, task: str, n_action_steps: int | None = None) -> None:
         from lerobot_fuse.policy.loading import load_policy_and_processors
         from lerobot_fuse.sim.env_config import FuseSimEnvConfig
 
         self.policy, self.preprocessor, self.postprocessor = load_policy_and_processors(checkpoint)
         self.env_preprocessor, self.env_postprocessor = FuseSimEnvConfig(task=task).get_env_processors()
+        if n_action_steps is not None:
+            chunk_size = int(getattr(self.policy.config, "chunk_size", n_action_steps))
+            if not 1 <= n_action_steps <= chunk_size:
+                raise ValueError(
+                    f"PolicyActor: 'n_action_steps' must be in [1, chunk_size={chunk_size}] of {checkpoint}, "
+                    f"found {n_action_steps}"
+                )
+            # What `lerobot-eval --policy.n_action_steps` sets; the action queue is rebuilt by reset().
+            self.policy.config.n_action_steps = n_action_steps
         # The policy draws a new action chunk every `n_action_steps` steps (LeRobot's action queue).
         self.replan_every = int(getattr(self.policy.config, "n_action_steps", 1) or 1)
 
@@ -193,6 +204,7 @@ def record_dataset(
     policy: str | Path | None = None,
     expert_share: float = 0.0,
     takeover_steps: int = 0,
+    n_action_steps: int | None = None,
     **env_kwargs,
 ) -> RecordingSummary:
     """Records `episodes` expert episodes of `task` into a new LeRobotDataset at `root`.
@@ -229,6 +241,9 @@ def record_dataset(
             consecutive visited states all point at the same goal from states the policy, not the
             expert, produced, so the chunk they form overshoots (docs/reproduce.md rows 61-63).
             0 (the default) labels every visited state.
+        n_action_steps: With `policy`, the actions it executes per drawn chunk instead of the
+            checkpoint's (`lerobot-eval --policy.n_action_steps`), so the rollouts are those of the policy
+            as it will be evaluated; with takeovers, one starts wherever a chunk is drawn.
         **env_kwargs: Further `FuseSimEnv` arguments (resolutions, sample rate, objects, ...).
 
     Returns:
@@ -254,6 +269,8 @@ def record_dataset(
             f"record_dataset: 'takeover_steps' must be >= 0 and needs a 'policy', found {takeover_steps} "
             f"with policy={policy!r}"
         )
+    if n_action_steps is not None and policy is None:
+        raise ValueError(f"record_dataset: 'n_action_steps' ({n_action_steps}) needs a 'policy'")
     if not 0.0 <= expert_share <= 1.0:
         raise ValueError(f"record_dataset: 'expert_share' must be in [0, 1], found {expert_share}")
     root = Path(root)
@@ -266,7 +283,7 @@ def record_dataset(
     # leaves them out, so the simulator always renders every sensor.
     env = FuseSimEnv(task=task, sensors="all", **env_kwargs)
     expert = ScriptedExpert(seed=seed, bag_search=bag_search)
-    actor = None if policy is None else PolicyActor(policy, task)
+    actor = None if policy is None else PolicyActor(policy, task, n_action_steps)
     keep_failures = keep_failures or actor is not None
     features = dataset_features(env, vision_only)
     file_keys = set(default_sensor_keys(features)) if layout == "sensor_files" else set()
