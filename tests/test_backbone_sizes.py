@@ -31,14 +31,19 @@ def cpu_backbone(tmp_path_factory):
 
 
 @pytest.mark.parametrize(
-    ("size", "tokens", "low", "high"), [("tiny", 4, 0.2e6, 0.8e6), ("cpu", 64, 1.0e6, 2.0e6)]
+    ("size", "tokens", "low", "high", "replan"),
+    [("tiny", 4, 0.2e6, 0.8e6, 4), ("cpu", 64, 1.0e6, 2.0e6, 1)],
 )
-def test_size_gives_its_image_tokens_per_camera_and_parameter_count(size, tokens, low, high, tmp_path):
+def test_size_gives_its_image_tokens_per_camera_and_parameter_count(
+    size, tokens, low, high, replan, tmp_path
+):
     directory = make_tiny_backbone(tmp_path / size, size=size)
     policy = _load(directory)
     image = torch.rand(1, 3, 64, 64) * 2 - 1
     assert policy.model.vlm_with_expert.embed_image(image).shape[1] == tokens
     assert low < sum(p.numel() for p in policy.parameters()) < high
+    # Both learn 4-action chunks; the `cpu` size draws a new one every step (docs/reproduce.md row 65).
+    assert (policy.config.chunk_size, policy.config.n_action_steps) == (4, replan)
 
 
 def test_grounding_examples_name_a_visible_target_and_its_position():

@@ -104,7 +104,10 @@ SIZES: dict[str, dict] = {
         ),
         "scale_factor": 1,
         "vocab_size": 1024,
-        "smolvla": dict(num_vlm_layers=4, resize_imgs_with_padding=(64, 64), chunk_size=4, n_action_steps=4),
+        # A chunk of 4 is learned, but a new one is drawn every step: on fuse_sim tabletop that took five
+        # policies on two backbone seeds from 96/250 to 139/250 successes (seed 0 gained nothing; see
+        # docs/reproduce.md row 65). `--policy.n_action_steps=4` in lerobot-train/eval restores chunks.
+        "smolvla": dict(num_vlm_layers=4, resize_imgs_with_padding=(64, 64), chunk_size=4, n_action_steps=1),
     },
     "base": {
         "text": dict(
@@ -316,7 +319,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("out_dir", type=Path)
     parser.add_argument("--backbone", choices=BACKBONE_CHOICES, default="smolvla")
     parser.add_argument(
-        "--size", choices=sorted(SIZES), default="tiny", help="pi0/pi05: tiny, cpu or base (config only)"
+        "--size",
+        choices=sorted(SIZES),
+        default="tiny",
+        help="tiny (tests), cpu (the reproduction's; SmolVLA: 64 image tokens per camera, a new 4-action "
+        "chunk every step) or base (published architecture; pi0/pi05 config only)",
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
