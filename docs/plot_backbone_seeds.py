@@ -9,6 +9,7 @@ one `lerobot-eval` on 50 new scenes with its 95% Wilson interval.
 
 import json
 import sys
+import textwrap
 
 import matplotlib
 
@@ -23,7 +24,9 @@ def main(source: str, target: str) -> None:
     recipes = data["recipes"]
     seeds = sorted({seed for runs in recipes.values() for seed in runs}, key=int)
     width = 0.8 / len(recipes)
-    figure, axis = plt.subplots(figsize=(7.5, 4.2))
+    # The legend sits below the axes (a row per recipe), so the figure grows with it and covers no bar.
+    legend_height = 0.2 * len(recipes)
+    figure, axis = plt.subplots(figsize=(7.5, 4.2 + legend_height))
     for index, (recipe, runs) in enumerate(recipes.items()):
         xs, rates, errors = [], [], [[], []]
         for position, seed in enumerate(seeds):
@@ -40,9 +43,9 @@ def main(source: str, target: str) -> None:
     axis.axhline(80, color="gray", ls="--", lw=0.8)
     axis.set_xticks(range(len(seeds)), [f"backbone seed {seed}" for seed in seeds])
     axis.set(ylabel="success, % of 50 new scenes", ylim=(0, 100))
-    axis.set_title(data["setting"], fontsize=8)
-    axis.legend(fontsize=8, loc="upper right")
-    figure.tight_layout()
+    axis.set_title(textwrap.fill(data["setting"], 110), fontsize=8)
+    figure.legend(*axis.get_legend_handles_labels(), fontsize=8, loc="lower center", ncol=1)
+    figure.tight_layout(rect=(0, (legend_height + 0.1) / (4.2 + legend_height), 1, 1))
     figure.savefig(target, dpi=110)
 
 
