@@ -809,10 +809,117 @@ def test_record_with_a_policy_executes_its_actions_and_records_the_experts_label
         record_dataset("tabletop", 1, tmp_path / "no_policy_steps", n_action_steps=1)
     with pytest.raises(ValueError, match="'takeover_steps' must be >= 0 and needs a 'policy'"):
         record_dataset("tabletop", 1, tmp_path / "no_policy", takeover_steps=4)
-    with pytest.raises(ValueError, match="needs task 'tabletop', found 'bag'"):
+    with pytest.raises(ValueError, match="found task 'bag' with bag_search='random'"):
         record_dataset("bag", 1, tmp_path / "bag", **kwargs)
+    with pytest.raises(ValueError, match="found task 'buttons'"):
+        record_dataset("buttons", 1, tmp_path / "buttons", **kwargs)
     with pytest.raises(ValueError, match="'expert_share' must be in"):
         record_dataset("tabletop", 1, tmp_path / "share", policy=tabletop_fuse_checkpoint, expert_share=2.0)
+
+
+def _felt_order(env, act) -> tuple[list[int], dict]:
+    """Runs one episode from the env's current reset; returns the objects in the order first felt."""
+    order, done, info = [], False, {}
+    observation = env.unwrapped._last_observation
+    while not done:
+        observation, _, terminated, truncated, info = env.step(act(observation))
+        order += [i for i in sorted(env.unwrapped.felt) if i not in order]
+        done = terminated or truncated
+    return order, info
+
+
+def test_bag_expert_action_feels_the_pockets_in_the_plans_order_and_recovers_from_any_state():
+    from lerobot_fuse.sim.expert import CLOSED, OPEN, bag_expert_action
+
+    env = FuseSimEnv(task="bag", sensors="all", camera_height=32, camera_width=32)
+    for seed in range(12):
+        env.reset(seed=seed)
+        plan = ScriptedExpert(seed=seed, noise=0.0, bag_search="in_order")
+        plan.reset(env, seed=seed)
+        planned, planned_info = _felt_order(env, plan.act)
+        env.reset(seed=seed)
+        pocket_x = {i: float(o.position[0]) for i, o in enumerate(env.scene.objects) if o.in_bag}
+        from_state, info = _felt_order(env, lambda _: bag_expert_action(env))
+        assert planned_info["is_success"] and info["is_success"], f"seed {seed}"
+        # The same pockets felt in the same order (left to right, up to the named object's).
+        assert from_state == planned, f"seed {seed}: {from_state} != {planned}"
+        xs = [pocket_x[i] for i in from_state]
+        assert xs == sorted(xs) and from_state[-1] == env.scene.target_index
+    # Pushed off its path and the gripper toggled at random in 30% of the steps, it still finishes
+    # most searches (a random close on another object's pocket can lift it: a "wrong" outcome).
+    pushes, successes = np.random.default_rng(0), 0
+    for seed in range(20):
+        env.reset(seed=seed)
+
+        def pushed(_):
+            action = bag_expert_action(env)
+            if pushes.random() < 0.3:
+                action = action.copy()
+                action[:3] += pushes.normal(0.0, 0.02, 3).astype(np.float32)
+                action[6] = float(pushes.random() < 0.5)
+            return action
+
+        successes += bool(_felt_order(env, pushed)[1]["is_success"])
+    assert successes >= 15, successes
+    # Holding another object: let go on the way to the next pocket not felt yet, at the approach height.
+    env.reset(seed=0)
+    scene, state = env.scene, env.unwrapped
+    others = sorted(
+        (i for i, o in enumerate(scene.objects) if o.in_bag and i != scene.target_index),
+        key=lambda i: scene.objects[i].position[0],
+    )
+    state.held, state.felt = others[0], {others[0]}
+    state.position = np.array([*scene.objects[others[0]].position[:2], 0.03], np.float32)
+    following = min(
+        (i for i, o in enumerate(scene.objects) if o.in_bag and i != others[0]),
+        key=lambda i: scene.objects[i].position[0],
+    )
+    action = bag_expert_action(env)
+    assert action[6] == OPEN and action[2] > 0
+    towards = scene.objects[following].position[:2] - state.position[:2]
+    assert float(np.dot(action[:2], towards)) > 0
+    # Holding the named object: keep it closed and lift.
+    state.held = scene.target_index
+    action = bag_expert_action(env)
+    assert action[6] == CLOSED and action[2] > 0
+    env = FuseSimEnv(task="tabletop", sensors="vision")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="expected a 'bag' scene, found 'tabletop'"):
+        bag_expert_action(env)
+
+
+def test_record_bag_with_a_policy_writes_takeovers_of_the_in_order_expert(tmp_path, tabletop_fuse_checkpoint):
+    import pandas as pd
+
+    from lerobot_fuse.sim.recorder import record_dataset
+
+    replan = json.loads((tabletop_fuse_checkpoint / "config.json").read_text())["n_action_steps"]
+    length, takeover = 9, 4
+    summary = record_dataset(
+        "bag",
+        2,
+        tmp_path / "bag",
+        policy=tabletop_fuse_checkpoint,
+        bag_search="in_order",
+        takeover_steps=takeover,
+        progress=False,
+        seed=7,
+        episode_length=length,
+    )
+    kept_per_rollout = sum(min(takeover, length - start) >= 4 for start in range(0, length, replan))
+    assert summary.episodes == 2 * kept_per_rollout > 0
+    data = pd.concat(pd.read_parquet(f) for f in sorted((tmp_path / "bag" / "data").rglob("*.parquet")))
+    sensors = SensorFiles(tmp_path / "bag")
+    for episode, rows in data.groupby("episode_index"):
+        state, action = np.stack(rows["observation.state"].to_numpy()), np.stack(rows["action"].to_numpy())
+        assert len(action) == takeover
+        # Inside a takeover the motion is exactly the expert's labels.
+        np.testing.assert_allclose(
+            np.diff(state[:, :3], axis=0), np.clip(action[:-1, :3], -0.05, 0.05), atol=1e-5
+        )
+        # Touch is recorded with every takeover frame (the sensor files of the multisensory layout).
+        assert sensors.episode_length(int(episode)) == takeover
+    assert LanguageTable.load(tmp_path / "bag" / "meta" / "fuse_language.json").instructions
 
 
 def test_start_spread_widens_the_start_box_and_keeps_the_default_stream():

@@ -157,8 +157,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--policy",
         default=None,
         metavar="CHECKPOINT",
-        help="tabletop: this policy checkpoint acts and the expert labels every state it reaches (DAgger); "
-        "every episode is kept",
+        help="tabletop, or bag with --bag-search in_order: this policy checkpoint acts and the expert "
+        "labels every state it reaches (DAgger); every episode is kept",
     )
     record.add_argument(
         "--expert-share",

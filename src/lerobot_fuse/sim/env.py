@@ -285,6 +285,8 @@ class FuseSimEnv(gym.Env):
         self.lit: set[int] = set()
         self.pressed: list[int] = []
         self.touched_target = False
+        # Objects squeezed so far, however lightly (what a searching expert remembers having felt).
+        self.felt: set[int] = set()
         self.outcome: str | None = None  # "success" or "wrong" once decided
         self.outcome_step: int | None = None
         self.steps = 0
@@ -398,6 +400,7 @@ class FuseSimEnv(gym.Env):
         self.contact_uv = (u, v)
         if self.scene.target_kind == "object" and candidate == self.scene.target_index:
             self.touched_target = True
+        self.felt.add(candidate)
         if self.held is None and force >= GRASP_FORCE:
             self.held = candidate
             placed.in_bag = False

@@ -239,7 +239,63 @@ def tabletop_expert_action(env: FuseSimEnv) -> np.ndarray:
             goal, gripper = grasp_pose, OPEN
         else:
             goal, gripper = np.array([target_xy[0], target_xy[1], APPROACH_HEIGHT], np.float32), OPEN
-    translation = np.clip(goal - position, -MAX_TRANSLATION, MAX_TRANSLATION)
+    return _action_towards(env, goal, gripper)
+
+
+BAG_ABOVE_POCKET = 0.01  # metres: within this of a pocket's centre (x, y), descend into it
+
+
+def bag_expert_action(env: FuseSimEnv) -> np.ndarray:
+    """What the in-order bag expert does from the simulator's current state, whatever led there.
+
+    The counterpart of `tabletop_expert_action` for `ScriptedExpert(bag_search="in_order")`, whose plan
+    can only act along its own path: holding or squeezing the named object, close and lift; squeezing
+    or holding another, open and leave for the next pocket at the approach height; otherwise head for
+    the leftmost pocket not felt yet (`FuseSimEnv.felt`, the search's memory; all of them again once
+    every one is felt), descend into it once above it and close at the probe height. It knows what it
+    squeezes from the simulator's contact, where the plan classifies the tactile image (the same answer
+    on every search the plan completes). From the expert's own start it feels the pockets in the plan's
+    order; from the states a policy visits it labels the way on (DAgger, `record_dataset(policy=...)`).
+
+    Args:
+        env: A `FuseSimEnv` (wrapped or not) on a bag scene.
+
+    Returns:
+        The action, float32 (7,).
+
+    Raises:
+        ValueError: The scene is not a bag scene.
+    """
+    env = env.unwrapped
+    scene = env.scene
+    if scene.task != "bag":
+        raise ValueError(f"bag_expert_action: expected a 'bag' scene, found {scene.task!r}")
+    position = np.asarray(env.position, np.float32)
+    touching = env.held if env.held is not None else env.contact_object
+    if touching == scene.target_index:
+        height = LIFT_TARGET if env.held is not None else position[2]
+        goal, gripper = np.array([position[0], position[1], height], np.float32), CLOSED
+    else:
+        pockets = [i for i, placed in enumerate(scene.objects) if placed.in_bag and i != touching]
+        unfelt = [i for i in pockets if i not in env.felt] or pockets
+        following = min(unfelt, key=lambda i: float(scene.objects[i].position[0]))
+        xy = np.asarray(scene.objects[following].position[:2], np.float32)
+        probe = np.array([xy[0], xy[1], BAG_PROBE_HEIGHT], np.float32)
+        approach = np.array([xy[0], xy[1], BAG_APPROACH_HEIGHT], np.float32)
+        if touching is not None:  # another object between the fingers: let go on the way to the next
+            goal, gripper = approach, OPEN
+        elif float(np.linalg.norm(position - probe)) < REACHED:
+            goal, gripper = probe, CLOSED
+        elif float(np.linalg.norm(position[:2] - xy)) < BAG_ABOVE_POCKET:
+            goal, gripper = probe, OPEN
+        else:
+            goal, gripper = approach, OPEN
+    return _action_towards(env, goal, gripper)
+
+
+def _action_towards(env: FuseSimEnv, goal: np.ndarray, gripper: float) -> np.ndarray:
+    """The plan controller's action from the current pose towards `goal` (no motion noise)."""
+    translation = np.clip(goal - np.asarray(env.position, np.float32), -MAX_TRANSLATION, MAX_TRANSLATION)
     rotation = np.clip(-env.rpy, -0.3, 0.3)
     return np.concatenate([translation, rotation, [gripper]]).astype(np.float32)
 

@@ -9,7 +9,7 @@ tactile frames, backgrounds and audio go to sensor files beside the parquet rows
 The vision-only variant, for pretraining a backbone on the same scenes, keeps cameras, state, action
 and the simple instruction only. Episode `i` is recorded from `env.reset(seed=seed + attempt)`, so a
 seed fixes the whole data set. With a `policy`, the policy acts and the expert labels each state it
-reaches (DAgger), for the tabletop task.
+reaches (DAgger), for the tabletop task and the in-order bag search.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from lerobot_fuse.language import LANGUAGE_TABLE_PATH, NUM_COMMANDS, Instruction
 from lerobot_fuse.sensor_files import SensorFiles, default_sensor_keys, split_features
 from lerobot_fuse.sim.env import ACTION_DIM, FPS, FuseSimEnv
 from lerobot_fuse.sim.env_config import AUDIO_KEYS, TACTILE_KEYS
-from lerobot_fuse.sim.expert import ScriptedExpert, tabletop_expert_action
+from lerobot_fuse.sim.expert import ScriptedExpert, bag_expert_action, tabletop_expert_action
 
 STATE_NAMES = ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]
 ACTION_NAMES = ["delta_x", "delta_y", "delta_z", "delta_roll", "delta_pitch", "delta_yaw", "gripper"]
@@ -37,12 +37,17 @@ MIN_TAKEOVER_FRAMES = 4  # shorter takeovers are dropped (LeRobot's video concat
 PERTURBED_MOVE = 0.02  # metres: only moves longer than this (transit, not the final approach) are pushed
 
 
+# The experts that can act from any state (a policy's), by task: what DAgger labels need.
+STATE_EXPERTS = {"tabletop": tabletop_expert_action, "bag": bag_expert_action}
+
+
 def _takeover(env: FuseSimEnv, observation: dict, steps: int, task: str, vision_only: bool) -> list[dict]:
-    """Frames of the state-only tabletop expert driving a copy of `env` from its current state."""
+    """Frames of the state-only expert driving a copy of `env` from its current state."""
     twin = copy.deepcopy(env)
+    expert_action = STATE_EXPERTS[twin.scene.task]
     frames = []
     for _ in range(steps):
-        action = tabletop_expert_action(twin)
+        action = expert_action(twin)
         frames.append(observation_to_frame(observation, action, task, vision_only))
         observation, _, terminated, truncated, _ = twin.step(action)
         if terminated or truncated:
@@ -229,9 +234,11 @@ def record_dataset(
             `ScriptedExpert`).
         policy: A policy checkpoint (``.../pretrained_model``) that *acts* while the expert only labels:
             every frame records what the expert would do from the state the policy reached
-            (`tabletop_expert_action`), so the data show the way back from a policy's own mistakes
-            (DAgger, Ross et al. 2011). Every episode is kept, failures included. Tabletop only: the
-            other tasks' experts need their plan's memory (the pockets already felt, the button pressed).
+            (`tabletop_expert_action`, `bag_expert_action`), so the data show the way back from a
+            policy's own mistakes (DAgger, Ross et al. 2011). Every episode is kept, failures included.
+            Tabletop, and the bag with `bag_search="in_order"` (its expert's memory, the pockets felt,
+            is kept by the simulator); the random-order search and the button tasks' experts need their
+            plan's memory.
         expert_share: With `policy`, the probability that a step executes the expert's action instead of
             the policy's (DAgger's beta; 0, the default, lets the policy drive every step).
         takeover_steps: With `policy`, instead of labelling each visited state: at every state where the
@@ -259,10 +266,11 @@ def record_dataset(
         raise ValueError(f"record_dataset: 'episodes' must be at least 1, found {episodes}")
     if not perturbation >= 0:
         raise ValueError(f"record_dataset: 'perturbation' must be >= 0 metres, found {perturbation}")
-    if policy is not None and task != "tabletop":
+    if policy is not None and (task not in STATE_EXPERTS or (task == "bag" and bag_search != "in_order")):
         raise ValueError(
-            f"record_dataset: 'policy' (expert labels of a policy's states) needs task 'tabletop', "
-            f"found {task!r}: only the tabletop expert can act from any state"
+            f"record_dataset: 'policy' (expert labels of a policy's states) needs task 'tabletop', or 'bag' "
+            f"with bag_search='in_order', found task {task!r} with bag_search={bag_search!r}: only those "
+            f"experts can act from any state"
         )
     if takeover_steps < 0 or (takeover_steps and policy is None):
         raise ValueError(
@@ -333,7 +341,7 @@ def record_dataset(
                 if actor is None:
                     action = executed = expert.act(observation)
                 else:
-                    action = tabletop_expert_action(env)
+                    action = STATE_EXPERTS[task](env)
                     if takeover_steps and step % actor.replan_every == 0:
                         takeover = _takeover(env, observation, takeover_steps, simple, vision_only)
                         if len(takeover) >= MIN_TAKEOVER_FRAMES:
