@@ -218,10 +218,8 @@ def tabletop_expert_action(env: FuseSimEnv) -> np.ndarray:
     Raises:
         ValueError: The scene is not a tabletop scene.
     """
-    env = env.unwrapped
+    env = _unwrapped_on(env, "tabletop", "tabletop_expert_action")
     scene = env.scene
-    if scene.task != "tabletop":
-        raise ValueError(f"tabletop_expert_action: expected a 'tabletop' scene, found {scene.task!r}")
     placed = scene.objects[scene.target_index]
     target_xy = np.asarray(placed.position[:2], np.float32)
     grasp_pose = np.array([target_xy[0], target_xy[1], _grasp_height(placed)], np.float32)
@@ -266,10 +264,8 @@ def bag_expert_action(env: FuseSimEnv) -> np.ndarray:
     Raises:
         ValueError: The scene is not a bag scene.
     """
-    env = env.unwrapped
+    env = _unwrapped_on(env, "bag", "bag_expert_action")
     scene = env.scene
-    if scene.task != "bag":
-        raise ValueError(f"bag_expert_action: expected a 'bag' scene, found {scene.task!r}")
     position = np.asarray(env.position, np.float32)
     touching = env.held if env.held is not None else env.contact_object
     if touching == scene.target_index:
@@ -291,6 +287,14 @@ def bag_expert_action(env: FuseSimEnv) -> np.ndarray:
         else:
             goal, gripper = approach, OPEN
     return _action_towards(env, goal, gripper)
+
+
+def _unwrapped_on(env, task: str, caller: str) -> FuseSimEnv:
+    """The bare `FuseSimEnv` of `env`, checked to be on a `task` scene."""
+    env = env.unwrapped
+    if env.scene.task != task:
+        raise ValueError(f"{caller}: expected a {task!r} scene, found {env.scene.task!r}")
+    return env
 
 
 def _action_towards(env: FuseSimEnv, goal: np.ndarray, gripper: float) -> np.ndarray:
