@@ -817,10 +817,9 @@ def test_record_with_a_policy_executes_its_actions_and_records_the_experts_label
         record_dataset("tabletop", 1, tmp_path / "share", policy=tabletop_fuse_checkpoint, expert_share=2.0)
 
 
-def _felt_order(env, act) -> tuple[list[int], dict]:
-    """Runs one episode from the env's current reset; returns the objects in the order first felt."""
+def _felt_order(env, act, observation: dict) -> tuple[list[int], dict]:
+    """Runs one episode from a reset that gave `observation`; returns the objects in the order first felt."""
     order, done, info = [], False, {}
-    observation = env.unwrapped._last_observation
     while not done:
         observation, _, terminated, truncated, info = env.step(act(observation))
         order += [i for i in sorted(env.unwrapped.felt) if i not in order]
@@ -833,13 +832,13 @@ def test_bag_expert_action_feels_the_pockets_in_the_plans_order_and_recovers_fro
 
     env = FuseSimEnv(task="bag", sensors="all", camera_height=32, camera_width=32)
     for seed in range(12):
-        env.reset(seed=seed)
+        observation, _ = env.reset(seed=seed)
         plan = ScriptedExpert(seed=seed, noise=0.0, bag_search="in_order")
         plan.reset(env, seed=seed)
-        planned, planned_info = _felt_order(env, plan.act)
-        env.reset(seed=seed)
+        planned, planned_info = _felt_order(env, plan.act, observation)
+        observation, _ = env.reset(seed=seed)
         pocket_x = {i: float(o.position[0]) for i, o in enumerate(env.scene.objects) if o.in_bag}
-        from_state, info = _felt_order(env, lambda _: bag_expert_action(env))
+        from_state, info = _felt_order(env, lambda _: bag_expert_action(env), observation)
         assert planned_info["is_success"] and info["is_success"], f"seed {seed}"
         # The same pockets felt in the same order (left to right, up to the named object's).
         assert from_state == planned, f"seed {seed}: {from_state} != {planned}"
@@ -849,7 +848,7 @@ def test_bag_expert_action_feels_the_pockets_in_the_plans_order_and_recovers_fro
     # most searches (a random close on another object's pocket can lift it: a "wrong" outcome).
     pushes, successes = np.random.default_rng(0), 0
     for seed in range(20):
-        env.reset(seed=seed)
+        observation, _ = env.reset(seed=seed)
 
         def pushed(_):
             action = bag_expert_action(env)
@@ -859,7 +858,7 @@ def test_bag_expert_action_feels_the_pockets_in_the_plans_order_and_recovers_fro
                 action[6] = float(pushes.random() < 0.5)
             return action
 
-        successes += bool(_felt_order(env, pushed)[1]["is_success"])
+        successes += bool(_felt_order(env, pushed, observation)[1]["is_success"])
     assert successes >= 15, successes
     # Holding another object: let go on the way to the next pocket not felt yet, at the approach height.
     env.reset(seed=0)
@@ -917,8 +916,14 @@ def test_record_bag_with_a_policy_writes_takeovers_of_the_in_order_expert(tmp_pa
         np.testing.assert_allclose(
             np.diff(state[:, :3], axis=0), np.clip(action[:-1, :3], -0.05, 0.05), atol=1e-5
         )
-        # Touch is recorded with every takeover frame (the sensor files of the multisensory layout).
-        assert sensors.episode_length(int(episode)) == takeover
+        # Touch is recorded for every takeover frame (the sensor files of the multisensory layout: one
+        # row per frame, or a single row when the frames are all the same, which reading checks).
+        tactile = [key for key in sensors.features if "tactile" in key and "background" not in key]
+        assert tactile
+        for key in tactile:
+            assert len(np.load(sensors.path(key, int(episode)))) in (1, takeover), key
+            shape = tuple(sensors.features[key]["shape"])
+            assert all(sensors.frame_array(key, int(episode), f).shape == shape for f in range(takeover))
     assert LanguageTable.load(tmp_path / "bag" / "meta" / "fuse_language.json").instructions
 
 
