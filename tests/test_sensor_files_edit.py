@@ -135,3 +135,37 @@ def test_parse_split():
     for bad in ("train", "=0.5", "train=a,b"):
         with pytest.raises(Exception, match=r"split '.*': expected"):
             parse_split(bad)
+
+
+def test_merge_command_carries_sensor_files_and_language_tables(source, tmp_path):
+    # The fixture's own parts, merged by the command, must give the fixture's aggregated set.
+    from lerobot_fuse.language import LANGUAGE_TABLE_PATH, LanguageTable
+
+    parts = [source.parent / "tabletop", source.parent / "bag"]
+    out = tmp_path / "merged"
+    args = ["edit-dataset", "merge", "--roots", *map(str, parts), "--out", str(out), "--new-repo-id", "sim/m"]
+    assert main([*args, "--repo-ids", "sim/tabletop", "sim/bag"]) == 0
+    assert_frames_match(LeRobotDataset(REPO, root=source), [0, 1, 2], LeRobotDataset("sim/m", root=out))
+    merged = LanguageTable.load(out / LANGUAGE_TABLE_PATH).instructions
+    for part in parts:
+        part_table = LanguageTable.load(part / LANGUAGE_TABLE_PATH).instructions
+        assert part_table and all(merged[task] == entry for task, entry in part_table.items())
+    assert len(merged) == len(
+        {task for part in parts for task in LanguageTable.load(part / LANGUAGE_TABLE_PATH).instructions}
+    )
+
+
+def test_merge_command_refuses_bad_arguments_before_writing(source, tmp_path):
+    parts = [str(source.parent / "tabletop"), str(source.parent / "bag")]
+    out = tmp_path / "merged"
+    common = ["edit-dataset", "merge", "--out", str(out), "--new-repo-id", "sim/m"]
+    with pytest.raises(
+        SystemExit, match=r"--repo-ids: expected one repo id per --roots entry \(2\), found 1"
+    ):
+        main([*common, "--roots", *parts, "--repo-ids", "sim/tabletop"])
+    with pytest.raises(SystemExit, match=r"--roots: no LeRobot data set \(meta/info.json\) in .*nowhere"):
+        main([*common, "--roots", parts[0], str(tmp_path / "nowhere"), "--repo-ids", "a/b", "c/d"])
+    assert not out.exists()
+    out.mkdir()
+    with pytest.raises(SystemExit, match=r"--out .*merged exists"):
+        main([*common, "--roots", *parts, "--repo-ids", "sim/tabletop", "sim/bag"])

@@ -1,8 +1,11 @@
-"""`lerobot-fuse edit-dataset`: LeRobot's episode-deleting and splitting edits, sensor files included.
+"""`lerobot-fuse edit-dataset`: LeRobot's episode-deleting, splitting and merging edits, sensor files included.
 
-`lerobot-edit-dataset`'s ``delete_episodes`` and ``split`` write a fresh root without ``sensors/`` and
-``meta/fuse_sensors.json``; these subcommands run the same LeRobot functions and carry the sensor files
-over (`lerobot_fuse.sensor_files.delete_episodes_with_sensor_files`, `split_with_sensor_files`).
+`lerobot-edit-dataset`'s ``delete_episodes``, ``split`` and ``merge`` write a fresh root without
+``sensors/`` and ``meta/fuse_sensors.json`` (and ``merge`` without FuSe's language table); these
+subcommands run the same LeRobot functions and carry the sensor files over
+(`lerobot_fuse.sensor_files.delete_episodes_with_sensor_files`, `split_with_sensor_files`,
+`aggregate_with_sensor_files`). ``merge`` is what a DAgger round on a multisensory task needs: the
+demonstrations and the takeovers recorded by `lerobot-fuse sim record --policy` become one training set.
 """
 
 from __future__ import annotations
@@ -66,10 +69,39 @@ def _run_split(args) -> int:
     return 0
 
 
+def _run_merge(args) -> int:
+    from lerobot_fuse.sensor_files import aggregate_with_sensor_files
+
+    if len(args.repo_ids) != len(args.roots):
+        raise SystemExit(
+            f"--repo-ids: expected one repo id per --roots entry ({len(args.roots)}), found {len(args.repo_ids)}"
+        )
+    missing = [str(root) for root in args.roots if not (root / "meta" / "info.json").is_file()]
+    if missing:
+        raise SystemExit(f"--roots: no LeRobot data set (meta/info.json) in {missing}")
+    if args.out.exists():
+        raise SystemExit(f"--out {args.out} exists; the merged data set goes to a new root")
+    try:
+        root = aggregate_with_sensor_files(args.repo_ids, args.roots, args.new_repo_id, args.out)
+    except ValueError as error:
+        raise SystemExit(str(error)) from None
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    meta = LeRobotDatasetMetadata(args.new_repo_id, root=root)
+    log.info(
+        "merged %d data sets: %d episodes, %d frames in %s",
+        len(args.roots),
+        meta.total_episodes,
+        meta.total_frames,
+        root,
+    )
+    return 0
+
+
 def add_parser(subparsers) -> None:
-    """`lerobot-fuse edit-dataset {delete-episodes,split}`: LeRobot's edits, sensor files carried over."""
+    """`lerobot-fuse edit-dataset {delete-episodes,split,merge}`: LeRobot's edits, sensor files carried over."""
     parser = subparsers.add_parser(
-        "edit-dataset", help="lerobot-edit-dataset's delete_episodes/split, keeping FuSe's sensor files"
+        "edit-dataset", help="lerobot-edit-dataset's delete_episodes/split/merge, keeping FuSe's sensor files"
     )
     operations = parser.add_subparsers(dest="operation", required=True)
     common = argparse.ArgumentParser(add_help=False)
@@ -93,3 +125,14 @@ def add_parser(subparsers) -> None:
     )
     split.add_argument("--out", type=Path, required=True, help="base folder; split NAME goes to OUT/NAME")
     split.set_defaults(func=_run_split)
+    merge = operations.add_parser(
+        "merge",
+        help="merge data sets (LeRobot's aggregate_datasets) with their sensor files and language tables",
+    )
+    merge.add_argument(
+        "--roots", type=Path, nargs="+", required=True, help="roots of the data sets, in order"
+    )
+    merge.add_argument("--repo-ids", nargs="+", required=True, help="their repo ids, one per root")
+    merge.add_argument("--out", type=Path, required=True, help="root of the merged data set (must not exist)")
+    merge.add_argument("--new-repo-id", required=True, help="repo id of the merged data set")
+    merge.set_defaults(func=_run_merge)
