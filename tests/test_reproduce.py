@@ -52,7 +52,8 @@ def test_every_stage_ran_and_left_its_outputs(tiny_run):
     assert (policies["no_aux"]["beta"], policies["no_aux"]["lambda_"]) == (0.0, 0.0)
     assert (policies["contrastive_only"]["beta"], policies["generative_only"]["lambda_"]) == (0.0, 0.0)
     assert policies["scratch"]["load_backbone_weights"] is False
-    assert policies["fuse"]["backbone_path"].endswith("train/pretrain/checkpoints/last/pretrained_model")
+    # Every condition finetunes the last DAgger round's policy, not the pretraining's.
+    assert policies["fuse"]["backbone_path"].endswith("train/dagger_round1/checkpoints/last/pretrained_model")
     assert "observation.tactile.left" in policies["fuse"]["sensor_features"]
     # The merged multisensory set keeps its tactile and audio files (aggregate_with_sensor_files).
     merged = SensorFiles(tiny_run / "data/multisensory")
@@ -71,10 +72,22 @@ def test_every_stage_ran_and_left_its_outputs(tiny_run):
             assert episode_outcomes(info)[0] == 1
     commands = (tiny_run / "commands.sh").read_text().splitlines()
     assert sum(line.startswith("lerobot-eval ") for line in commands) == len(CONDITIONS) * len(EVAL_SETTINGS)
-    assert sum(line.startswith("lerobot-train ") for line in commands) == 1 + len(CONDITIONS)
-    # The pretraining finetunes the grounded backbone (VLM frozen) rather than building SmolVLA anew.
+    assert sum(line.startswith("lerobot-train ") for line in commands) == 2 + len(CONDITIONS)
+    # Every evaluation replans at each step (the scale's eval_action_steps).
+    evals = [line for line in commands if line.startswith("lerobot-eval ")]
+    assert all("--policy.n_action_steps=1" in line for line in evals)
+    # The pretraining and the DAgger round finetune the grounded backbone (VLM frozen) rather than
+    # building SmolVLA anew; the round trains on the vision demonstrations plus its takeovers.
     pretrain = [line for line in commands if f"--policy.path={tiny_run / 'backbone'} " in line + " "]
-    assert len(pretrain) == 1 and "--policy.train_expert_only=true" in pretrain[0]
+    assert len(pretrain) == 2 and all("--policy.train_expert_only=true" in line for line in pretrain)
+    assert f"--dataset.root={tiny_run / 'data/dagger_round1'}" in pretrain[1]
+    info = {
+        name: json.loads((tiny_run / f"data/{name}/meta/info.json").read_text())
+        for name in ("vision", "parts/dagger_round1", "dagger_round1")
+    }
+    assert info["parts/dagger_round1"]["total_episodes"] >= 1
+    for key in ("total_episodes", "total_frames"):
+        assert info["dagger_round1"][key] == info["vision"][key] + info["parts/dagger_round1"][key]
     grounding = json.loads((tiny_run / "backbone/grounding.json").read_text())
     metrics = {"accuracy_before", "accuracy_after", "pixel_error_before", "pixel_error_after"}
     assert set(grounding) == metrics | {f"wrist_{m}" for m in metrics} | {"seconds"}

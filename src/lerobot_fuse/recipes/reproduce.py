@@ -5,7 +5,10 @@ long stages every finished training run or evaluation is kept):
 
 1. ``record_vision``: vision-only expert demonstrations of the training tasks (tabletop, bag, buttons);
    ``pretrain``: plain SmolVLA (`experiment=pretrain_backbone`) trained on them, the stand-in for
-   large vision-only pretraining (tiny/small: `make-tiny-backbone`'s architecture, random weights).
+   large vision-only pretraining (tiny/small: `make-tiny-backbone`'s architecture, random weights);
+   ``dagger``: with `Scale.dagger_rounds`, DAgger rounds on tabletop (the pretrained policy drives new
+   scenes, the expert takes over wherever it draws a chunk, the policy is trained again on everything);
+   the last round's policy is then the pretrained backbone of every condition.
 2. ``record_multisensory``: multisensory demonstrations of the same tasks (new seeds) and held-out
    episodes for `describe`; ``train``: FuSe from the pretrained backbone, vision-only finetuning of it,
    FuSe from scratch, FuSe without auxiliary losses, contrastive only, generative only (one recipe each).
@@ -58,7 +61,14 @@ EVAL_SETTINGS: dict[str, dict] = {
         "env": {"task": "compositional", "compositional_variant": "button"},
     },
 }
-SEEDS = {"vision": 100_000, "multisensory": 0, "describe": 50_000, "eval": 1000, "two_stage": 5000}
+SEEDS = {
+    "vision": 100_000,
+    "multisensory": 0,
+    "describe": 50_000,
+    "eval": 1000,
+    "two_stage": 5000,
+    "dagger": 300_000,  # round r records seeds 300000 + 10000 (r - 1) onwards
+}
 
 
 class ReproduceError(RuntimeError):
@@ -75,7 +85,9 @@ class Run:
         self.done_dir = self.out / ".done"
         self.commands = self.out / "commands.sh"
         self.backbone = self.out / "backbone"
-        self.pretrained = self.out / "train" / "pretrain" / "checkpoints" / "last" / "pretrained_model"
+        last = f"dagger_round{scale.dagger_rounds}" if scale.dagger_rounds else "pretrain"
+        # What every condition finetunes: the pretraining's policy, or the last DAgger round's.
+        self.pretrained = self.checkpoint(last)
 
     def data(self, name: str) -> Path:
         return self.out / "data" / name
@@ -187,7 +199,8 @@ def _make_backbone(run: Run) -> None:
     marker.write_text("")
 
 
-def stage_pretrain(run: Run) -> None:
+def _pretrain(run: Run, name: str, repo_id: str, data: Path, steps: int) -> None:
+    """Trains the vision-only pretraining recipe from the backbone on `data` into ``train/<name>``."""
     from lerobot_fuse.recipes.runners import run_train
 
     if run.scale.backbone in ("tiny", "cpu"):
@@ -201,12 +214,62 @@ def stage_pretrain(run: Run) -> None:
     else:
         # From the published SmolVLA: vision-only finetuning on the simulator's scenes.
         overrides = ["experiment=vision_only", "backbone=smolvla_base"]
-    output = run.out / "train" / "pretrain"
+    output = run.out / "train" / name
     if output.exists():
         shutil.rmtree(output)
-    overrides += ["dataset.repo_id=fuse_sim/vision", f"dataset.root={run.data('vision')}"]
-    overrides += run.common_train_overrides(run.scale.pretrain_steps, output)
+    overrides += [f"dataset.repo_id={repo_id}", f"dataset.root={data}"]
+    overrides += run.common_train_overrides(steps, output)
     run_train(overrides, run.config_dir, run.commands)
+
+
+def stage_pretrain(run: Run) -> None:
+    _pretrain(run, "pretrain", "fuse_sim/vision", run.data("vision"), run.scale.pretrain_steps)
+
+
+def stage_dagger(run: Run) -> None:
+    """DAgger rounds on tabletop from the pretrained policy (`Scale.dagger_rounds`; none: nothing to do).
+
+    A round whose trained policy exists is skipped; an interrupted one is recorded and trained again.
+    """
+    from lerobot_fuse.sim.recorder import record_dataset
+
+    s = run.scale
+    parts = [("fuse_sim/vision", run.data("vision"))]
+    policy = run.checkpoint("pretrain")
+    for round_ in range(1, s.dagger_rounds + 1):
+        name = f"dagger_round{round_}"
+        takeovers = run.data("parts") / name
+        parts.append((f"fuse_sim/{name}", takeovers))
+        if (run.checkpoint(name) / "config.json").is_file():
+            logger.info("dagger: %s already trained, skipped", name)
+            policy = run.checkpoint(name)
+            continue
+        if not (policy / "config.json").is_file():
+            raise ReproduceError(f"dagger {name}: no policy to drive the scenes at {policy} (stage pretrain)")
+        if takeovers.exists():
+            shutil.rmtree(takeovers)
+        summary = record_dataset(
+            "tabletop",
+            s.dagger_episodes,
+            takeovers,
+            repo_id=f"fuse_sim/{name}",
+            vision_only=True,
+            seed=SEEDS["dagger"] + 10_000 * (round_ - 1),
+            progress=False,
+            camera_height=s.camera_size,
+            camera_width=s.camera_size,
+            policy=policy,
+            takeover_steps=s.dagger_takeover_steps,
+            n_action_steps=s.dagger_collect_action_steps,
+        )
+        logger.info("dagger: %s recorded %s", name, summary)
+        data = run.data(name)
+        _merge(parts, f"fuse_sim/vision_{name}", data, with_language=False)
+        steps = s.dagger_final_steps if round_ == s.dagger_rounds else s.dagger_round_steps
+        start = time.perf_counter()
+        _pretrain(run, name, f"fuse_sim/vision_{name}", data, steps)
+        logger.info("dagger: %s trained %d steps in %.0f s", name, steps, time.perf_counter() - start)
+        policy = run.checkpoint(name)
 
 
 def stage_record_multisensory(run: Run) -> None:
@@ -222,7 +285,7 @@ def condition_overrides(run: Run, condition: str) -> list[str]:
     """The recipe overrides of one finetuning condition."""
     if not (run.pretrained / "config.json").is_file():
         raise ReproduceError(
-            f"condition {condition}: no pretrained backbone at {run.pretrained} (stage pretrain)"
+            f"condition {condition}: no pretrained backbone at {run.pretrained} (stages pretrain, dagger)"
         )
     overrides = [
         f"experiment={condition}",
@@ -273,6 +336,7 @@ def stage_evaluate(run: Run) -> None:
                 run.scale.eval_batch_size,
                 output,
                 seed=SEEDS["eval"],
+                n_action_steps=run.scale.eval_action_steps or None,
             )
             start = time.perf_counter()
             run_eval(args, videos=run.scale.videos, commands_file=run.commands, policy_cache=cache)
@@ -335,6 +399,7 @@ def stage_report(run: Run) -> None:
 STAGES = {
     "record_vision": stage_record_vision,
     "pretrain": stage_pretrain,
+    "dagger": stage_dagger,
     "record_multisensory": stage_record_multisensory,
     "train": stage_train,
     "evaluate": stage_evaluate,

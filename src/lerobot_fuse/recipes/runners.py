@@ -59,9 +59,15 @@ def eval_args(
     batch_size: int,
     output_dir: str | Path,
     seed: int = 1000,
+    n_action_steps: int | None = None,
 ) -> list[str]:
-    """The `lerobot-eval` arguments of one evaluation on `fuse_sim` (CPU, synchronous vector env)."""
+    """The `lerobot-eval` arguments of one evaluation on `fuse_sim` (CPU, synchronous vector env).
+
+    `n_action_steps` overrides the checkpoint's actions per drawn chunk (1: a new chunk every step).
+    """
     args = [f"--policy.path={policy_path}", "--env.type=fuse_sim"]
+    if n_action_steps is not None:
+        args.append(f"--policy.n_action_steps={n_action_steps}")
     args += [f"--env.{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in env.items()]
     args += [
         f"--eval.n_episodes={n_episodes}",

@@ -32,6 +32,18 @@ class Scale:
         episode_length: Evaluation episode limit in steps; 0 keeps each task's default (tiny runs cut
             episodes short: they test the plumbing, not the policy).
         two_stage_conditions: Conditions run on the two-stage task (the paper: FuSe vs from scratch).
+        dagger_rounds: DAgger rounds on tabletop after the pretraining (stage ``dagger``; 0: none). In
+            each, the latest pretrained policy drives `dagger_episodes` new scenes, the expert takes over
+            for `dagger_takeover_steps` steps wherever the policy draws a chunk, and the policy is trained
+            again from the backbone on the vision-only demonstrations plus every round so far
+            (docs/reproduce.md rows 63-71: 80% of new tabletop scenes over three backbones with 2 rounds).
+        dagger_episodes: Scenes the policy drives in each DAgger round.
+        dagger_takeover_steps: Expert steps of each takeover.
+        dagger_collect_action_steps: Actions the policy executes per chunk while collecting.
+        dagger_round_steps: Training steps after each round but the last.
+        dagger_final_steps: Training steps after the last round (the policy the conditions finetune).
+        eval_action_steps: `--policy.n_action_steps` of every evaluation (1: a new chunk every step, as
+            the 80% tabletop recipe is scored); 0 keeps each checkpoint's own.
     """
 
     name: str
@@ -53,6 +65,13 @@ class Scale:
     videos: int = 0
     episode_length: int = 0
     two_stage_conditions: tuple[str, ...] = ("fuse", "scratch")
+    dagger_rounds: int = 0
+    dagger_episodes: int = 200
+    dagger_takeover_steps: int = 8
+    dagger_collect_action_steps: int = 4
+    dagger_round_steps: int = 2000
+    dagger_final_steps: int = 4000
+    eval_action_steps: int = 0
 
 
 SCALES: dict[str, Scale] = {
@@ -72,13 +91,21 @@ SCALES: dict[str, Scale] = {
         warmup_steps=1,
         episode_length=3,
         two_stage_conditions=("fuse", "scratch", "no_aux", "contrastive_only", "generative_only"),
+        dagger_rounds=1,
+        dagger_episodes=1,
+        dagger_takeover_steps=4,  # MIN_TAKEOVER_FRAMES: shorter takeovers are dropped
+        dagger_collect_action_steps=4,
+        dagger_round_steps=2,
+        dagger_final_steps=2,
+        eval_action_steps=1,
     ),
     # The CPU reproduction. The 2026-12-12 run (tiny random backbone, 40 vision demonstrations, 600
-    # pretraining steps) took 84 min and left every policy below 15%; the backbone is now `cpu` with a
-    # VLM grounded where the expert reads it, and more demonstrations (docs/reproduce.md,
-    # "Learnability": 62-74% of new tabletop scenes, three training seeds, after these 1500 grounding steps
-    # (both cameras, real states) and 2000 pretraining steps, on the seed-0 backbone; 32-38% on seeds
-    # 1-3, rows 45-46). Not yet rerun or resized to the 2-hour budget with these settings.
+    # pretraining steps) took 84 min and left every policy below 15%. The backbone is now `cpu` with a
+    # VLM grounded where the expert reads it, pretrained on 400 demonstrations per task, then two DAgger
+    # rounds on tabletop and a 4000-step training, scored replanning every step: the recipe of
+    # docs/reproduce.md rows 63-71 (80% of new tabletop scenes over three backbones). That pretraining
+    # alone takes about 2 hours on 2 CPU cores, so this scale does not fit the 2-hour budget; it has not
+    # been run end to end with these settings.
     "small": Scale(
         name="small",
         vision_episodes=400,
@@ -95,6 +122,8 @@ SCALES: dict[str, Scale] = {
         warmup_steps=100,
         lr=1e-3,
         videos=1,
+        dagger_rounds=2,
+        eval_action_steps=1,
     ),
     # The paper's step counts and batch size, from the published SmolVLA, for a GPU.
     "paper": Scale(

@@ -3,6 +3,7 @@
 STAGE_NAMES: tuple[str, ...] = (
     "record_vision",
     "pretrain",
+    "dagger",
     "record_multisensory",
     "train",
     "evaluate",
