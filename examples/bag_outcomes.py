@@ -10,7 +10,9 @@ from `lerobot-eval`'s, so its success rate differs by run noise.
 
 Usage:
     python examples/bag_outcomes.py CHECKPOINT [--episodes 20] [--seed 1000] [--sensors all|vision]
-        [--episode-length N] [--privileged-match] [--privileged-identity] [--json OUT]
+        [--episode-length N] [--n-action-steps N] [--privileged-match] [--privileged-identity] [--json OUT]
+
+`--n-action-steps` replays as `lerobot-eval --policy.n_action_steps` evaluates (1: a new chunk every step).
 """
 
 from __future__ import annotations
@@ -19,12 +21,9 @@ import argparse
 import json
 
 import numpy as np
-import torch
 
-from lerobot_fuse.policy.loading import load_policy_and_processors
-from lerobot_fuse.recipes.evaluation import _policy_input
 from lerobot_fuse.sim.env import FuseSimEnv
-from lerobot_fuse.sim.env_config import FuseSimEnvConfig
+from lerobot_fuse.sim.recorder import PolicyActor
 
 
 def replay(
@@ -35,31 +34,27 @@ def replay(
     episode_length: int | None = None,
     privileged_match: bool = False,
     privileged_identity: bool = False,
+    n_action_steps: int | None = None,
 ) -> list[dict]:
     """One record per episode: success, wrong object lifted, target touched, timed out, gripper closes.
 
     `privileged_match` gives the policy the simulator's probe (for a policy trained on data recorded
     with `sim record --privileged-match`); `privileged_identity` the target's one-hot (`--privileged-identity`).
     """
-    policy, preprocessor, postprocessor = load_policy_and_processors(checkpoint)
     options = {
-        "task": "bag",
         "sensors": sensors,
         "privileged_match": privileged_match,
         "privileged_identity": privileged_identity,
     }
-    env = FuseSimEnv(**options, episode_length=episode_length)
-    env_preprocessor, env_postprocessor = FuseSimEnvConfig(**options).get_env_processors()
+    actor = PolicyActor(checkpoint, "bag", n_action_steps, env_options=options)
+    env = FuseSimEnv(task="bag", **options, episode_length=episode_length)
     records = []
     for episode in range(episodes):
         observation, info = env.reset(seed=seed + episode)
-        policy.reset()
+        actor.reset()
         closes, was_open, steps, terminated, truncated = 0, True, 0, False, False
         while not (terminated or truncated):
-            batch = _policy_input(observation, env_preprocessor, preprocessor, env.scene.instruction)
-            with torch.no_grad():
-                action = env_postprocessor({"action": postprocessor(policy.select_action(batch))})["action"]
-            action = action[0].numpy().astype(np.float32)
+            action = actor.act(observation, env.scene.instruction)
             is_open = bool(action[6] >= 0.5)
             closes += int(was_open and not is_open)
             was_open = is_open
@@ -103,6 +98,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=1000)
     parser.add_argument("--sensors", choices=("all", "vision"), default="all")
     parser.add_argument("--episode-length", type=int, default=None, help="default: the task's 70 steps")
+    parser.add_argument(
+        "--n-action-steps", type=int, default=None, help="actions per drawn chunk (default: the checkpoint's)"
+    )
     parser.add_argument("--privileged-match", action="store_true", help="the simulator's touch-match probe")
     parser.add_argument(
         "--privileged-identity", action="store_true", help="the simulator's target one-hot probe"
@@ -117,6 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         args.episode_length,
         args.privileged_match,
         args.privileged_identity,
+        args.n_action_steps,
     )
     summary = summarise(records)
     print(json.dumps(summary))

@@ -97,6 +97,30 @@ def test_bag_outcomes_counts_how_each_episode_ends(checkpoint, tmp_path):
     assert summary["timed_out"] == sum(r["timed_out"] for r in records)
 
 
+def test_bag_outcomes_replans_as_often_as_asked(checkpoint, tmp_path, monkeypatch):
+    # The replay must draw chunks as `lerobot-eval --policy.n_action_steps` would, not at the checkpoint's rate.
+    from lerobot_fuse.policy.modeling_fuse import FusePolicy
+
+    example = load_example("bag_outcomes")
+    draws = []
+    real = FusePolicy.predict_action_chunk
+
+    def counted(self, batch, noise=None):
+        draws.append(self.config.n_action_steps)
+        return real(self, batch, noise)
+
+    monkeypatch.setattr(FusePolicy, "predict_action_chunk", counted)
+    chunk_size = json.loads((checkpoint / "config.json").read_text())["chunk_size"]
+    assert chunk_size >= 2
+    records = example.replay(str(checkpoint), 1, 1000, episode_length=4, n_action_steps=1)
+    assert len(draws) == records[0]["steps"] == 4 and set(draws) == {1}
+    draws.clear()
+    records = example.replay(str(checkpoint), 1, 1000, episode_length=4, n_action_steps=2)
+    assert len(draws) == 2 and set(draws) == {2}
+    with pytest.raises(ValueError, match=rf"'n_action_steps' must be in \[1, chunk_size={chunk_size}\]"):
+        example.replay(str(checkpoint), 1, 1000, episode_length=4, n_action_steps=chunk_size + 1)
+
+
 def test_bag_outcomes_summary_counts_lifts_of_the_named_object():
     summarise = load_example("bag_outcomes").summarise
     record = {"success": False, "wrong_lift": False, "touched_target": False, "timed_out": True, "closes": 3}

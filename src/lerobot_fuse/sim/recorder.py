@@ -63,14 +63,23 @@ class PolicyActor:
         task: The simulator task (sets the env processors, as `lerobot-eval --env.task` does).
         n_action_steps: Actions executed per drawn chunk, instead of the checkpoint's (as
             `lerobot-eval --policy.n_action_steps` overrides it; 1 draws a new chunk every step).
+        env_options: Further `FuseSimEnvConfig` fields of the env processors (`lerobot-eval --env.*`:
+            sensors, privileged probes).
     """
 
-    def __init__(self, checkpoint: str | Path, task: str, n_action_steps: int | None = None) -> None:
+    def __init__(
+        self,
+        checkpoint: str | Path,
+        task: str,
+        n_action_steps: int | None = None,
+        env_options: dict | None = None,
+    ) -> None:
         from lerobot_fuse.policy.loading import load_policy_and_processors
         from lerobot_fuse.sim.env_config import FuseSimEnvConfig
 
         self.policy, self.preprocessor, self.postprocessor = load_policy_and_processors(checkpoint)
-        self.env_preprocessor, self.env_postprocessor = FuseSimEnvConfig(task=task).get_env_processors()
+        env_config = FuseSimEnvConfig(task=task, **(env_options or {}))
+        self.env_preprocessor, self.env_postprocessor = env_config.get_env_processors()
         if n_action_steps is not None:
             chunk_size = int(getattr(self.policy.config, "chunk_size", n_action_steps))
             if not 1 <= n_action_steps <= chunk_size:
