@@ -261,3 +261,44 @@ def test_two_process_cpu_training_with_torchrun(backbone_dir, dataset_root, tmp_
     assert "Effective batch size: 2 x 2 = 4" in output, output[-4000:]
     assert "loss_contrastive:" in output
     assert (out / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
+
+
+def test_finetuning_a_checkpoint_on_another_recording_reads_that_recordings_sensor_files(
+    tabletop_fuse_checkpoint, tmp_path
+):
+    # A DAgger round: `--policy.path` on a new data set in the sensor-file layout. LeRobot rebuilds the
+    # preprocessor from the checkpoint; its sensor-file step must read the new set's files (the old set
+    # has one episode, so episode 1 of the new one is missing there) and its language table gain the new
+    # set's tasks.
+    from lerobot_fuse.language import LANGUAGE_TABLE_PATH, LanguageTable
+    from lerobot_fuse.sim.recorder import record_dataset
+
+    data = tmp_path / "bag"
+    record_dataset("bag", 2, data, repo_id="sim/bag", seed=7, progress=False)
+    out = tmp_path / "round"
+    output = run_train(
+        [
+            f"--policy.path={tabletop_fuse_checkpoint}",
+            "--dataset.repo_id=sim/bag",
+            f"--dataset.root={data}",
+            "--policy.push_to_hub=false",
+            "--policy.device=cpu",
+            "--steps=3",
+            "--batch_size=8",
+            "--save_freq=3",
+            "--log_freq=1",
+            "--num_workers=0",
+            "--wandb.enable=false",
+            f"--output_dir={out}",
+        ]
+    )
+    assert "loss_contrastive:" in output
+    saved = json.loads((out / "checkpoints/last/pretrained_model/policy_preprocessor.json").read_text())
+    steps = {s["registry_name"]: s["config"] for s in saved["steps"]}
+    assert steps["fuse_sensor_files_processor"]["root"] == str(data)
+    tasks = steps["fuse_language_processor"]["language_table"]["instructions"]
+    bag_tasks = LanguageTable.load(data / LANGUAGE_TABLE_PATH).instructions
+    old = json.loads((tabletop_fuse_checkpoint / "policy_preprocessor.json").read_text())
+    old_tasks = next(s for s in old["steps"] if s["registry_name"] == "fuse_language_processor")
+    assert set(bag_tasks) - set(old_tasks["config"]["language_table"]["instructions"])
+    assert set(bag_tasks) | set(old_tasks["config"]["language_table"]["instructions"]) == set(tasks)

@@ -23,6 +23,7 @@ pass through. The parquet rows then hold what a vision-only recording holds plus
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -35,8 +36,12 @@ from lerobot.configs import FeatureType, PipelineFeatureType, PolicyFeature
 from lerobot.processor import ProcessorStep, ProcessorStepRegistry, TransitionKey
 from torch import Tensor
 
+from lerobot_fuse.training_dataset import training_dataset_root
+
 if TYPE_CHECKING:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+log = logging.getLogger(__name__)
 
 SENSORS_META_PATH = "meta/fuse_sensors.json"
 SENSORS_FORMAT = "fuse-sensors/1"
@@ -241,6 +246,12 @@ class FuseSensorFilesProcessorStep(ProcessorStep):
     _files: SensorFiles | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
+        training = training_dataset_root()
+        if training is not None and training != self.root:
+            # Rebuilt from a checkpoint by `lerobot-train --policy.path` on another data set: that one's
+            # files are the training batch's (`lerobot_fuse.training_dataset`).
+            log.info("sensor files: reading %s, the data set being trained on, not %s", training, self.root)
+            self.root = training
         if is_sensor_files_dataset(self.root):
             self._files = SensorFiles(self.root)
 

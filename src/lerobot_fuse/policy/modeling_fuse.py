@@ -30,6 +30,7 @@ from lerobot_fuse.match_token import MATCH, MatchToken, contrastive_score
 from lerobot_fuse.policy.configuration_fuse import FuseConfig
 from lerobot_fuse.policy.input_checks import check_finite
 from lerobot_fuse.readouts import AttentionPooling, LanguageReadouts
+from lerobot_fuse.training_dataset import set_training_dataset_root
 from lerobot_fuse.vocabulary import (
     AUDIO,
     COMBINATIONS,
@@ -358,6 +359,8 @@ class FusePolicy(PreTrainedPolicy):
         """
         super().__init__(config)
         dataset_meta = kwargs.get("dataset_meta")
+        # The processor steps LeRobot loads next from a checkpoint read this data set's files.
+        set_training_dataset_root(getattr(dataset_meta, "root", None))
         if dataset_meta is not None:
             config.add_sensor_file_features(getattr(dataset_meta, "root", None))
         config.validate_features()

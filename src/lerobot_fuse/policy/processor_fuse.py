@@ -36,6 +36,7 @@ from lerobot_fuse.policy.configuration_fuse import FuseConfig
 from lerobot_fuse.policy.input_checks import check_finite as _check_finite
 from lerobot_fuse.policy.input_checks import input_check_step
 from lerobot_fuse.sensor_files import FuseSensorFilesProcessorStep
+from lerobot_fuse.training_dataset import training_dataset_root
 from lerobot_fuse.vocabulary import (
     AUDIO_MEL,
     AUDIO_WAVEFORM,
@@ -89,6 +90,16 @@ class FuseLanguageProcessorStep(ProcessorStep):
 
     def __post_init__(self) -> None:
         self._table = LanguageTable.from_dict(self.language_table) if self.language_table else LanguageTable()
+        # Rebuilt from a checkpoint by `lerobot-train --policy.path` on another data set: that data set's
+        # tasks join the saved table (saved entries kept), so its frames keep their modal commands.
+        added = 0
+        for task, entry in LanguageTable.from_dataset_root(training_dataset_root()).instructions.items():
+            if task not in self._table.instructions:
+                self._table.add(task, entry)
+                added += 1
+        if added:
+            logging.info("language table: %d tasks of the data set being trained on added", added)
+            self.language_table = self._table.to_dict()
         self._rng = random.Random(self.seed)
 
     @property
@@ -292,7 +303,7 @@ class FuseAudioProcessorStep(ProcessorStep):
         return features
 
 
-def training_dataset_root(config: FuseConfig, dataset_meta: Any | None = None) -> str | None:
+def _dataset_root(config: FuseConfig, dataset_meta: Any | None = None) -> str | None:
     """Root of the data set being trained on (None when acting or when no data set is known)."""
     meta = dataset_meta
     if meta is None:
@@ -315,7 +326,7 @@ def load_language_table(config: FuseConfig, dataset_meta: Any | None = None) -> 
     """
     if config.language_table_path:
         return LanguageTable.load(config.language_table_path)
-    table = LanguageTable.from_dataset_root(training_dataset_root(config, dataset_meta))
+    table = LanguageTable.from_dataset_root(_dataset_root(config, dataset_meta))
     if not len(table):
         logging.warning(
             "No FuSe language table (meta/fuse_language.json) found: every modal command falls back to the "
@@ -342,7 +353,7 @@ def make_fuse_pre_post_processors(
     """
     from lerobot_fuse.backbones import backbone_spec
 
-    dataset_root = training_dataset_root(config, dataset_meta)
+    dataset_root = _dataset_root(config, dataset_meta)
     config.add_sensor_file_features(dataset_root)
     if any(key in config.input_features for key in config.sensor_keys):
         config.validate_features()
