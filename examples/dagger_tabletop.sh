@@ -29,19 +29,8 @@ export HF_HUB_OFFLINE=1 OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 BACKBONE=$OUT/backbone
 mkdir -p "$OUT/logs" "$OUT/data" "$OUT/done"
 
-log() { echo "[$(date +%H:%M:%S)] $*"; }
-
-# stage NAME OUTPUT CMD...: run CMD unless NAME is done; a half-written OUTPUT of an interrupted run goes.
-stage() {
-    local name=$1 output=$2; shift 2
-    [[ -f $OUT/done/$name ]] && return
-    rm -rf "$output"
-    log "$name"
-    "$@" > "$OUT/logs/$name.log" 2>&1
-    touch "$OUT/done/$name"
-}
-
-ckpt() { echo "$OUT/runs/$1/checkpoints/$(printf %06d "$2")/pretrained_model"; }
+# log, stage (skip a stage marked done, redo an interrupted one) and ckpt.
+source "$(dirname "${BASH_SOURCE[0]}")/dagger_stages.sh"
 
 # train NAME DATA STEPS: row 39's recipe (VLM frozen, expert trained, cosine over the run's steps).
 train() {
