@@ -302,3 +302,31 @@ def test_finetuning_a_checkpoint_on_another_recording_reads_that_recordings_sens
     old_tasks = next(s for s in old["steps"] if s["registry_name"] == "fuse_language_processor")
     assert set(bag_tasks) - set(old_tasks["config"]["language_table"]["instructions"])
     assert set(bag_tasks) | set(old_tasks["config"]["language_table"]["instructions"]) == set(tasks)
+
+
+def test_a_recorded_training_root_reaches_only_steps_loaded_from_a_checkpoint(
+    tabletop_fuse_checkpoint, tmp_path
+):
+    # The root a checkpoint-built policy records must not leak into steps FuSe's factory builds later in
+    # the same process (a test sequence, or reproduce's in-process runs), nor outlive a policy built
+    # without a data set.
+    from types import SimpleNamespace
+
+    from lerobot_fuse.policy.modeling_fuse import FusePolicy
+    from lerobot_fuse.policy.processor_fuse import make_fuse_pre_post_processors
+    from lerobot_fuse.sensor_files import FuseSensorFilesProcessorStep
+    from lerobot_fuse.training_dataset import training_dataset_root
+
+    new, other = str(tmp_path / "new"), str(tmp_path / "other")
+    policy = FusePolicy.from_pretrained(tabletop_fuse_checkpoint, dataset_meta=SimpleNamespace(root=new))
+    assert training_dataset_root() == new
+    assert FuseSensorFilesProcessorStep(root="saved").root == new
+    # Taken once: a step built directly afterwards (as a user would) keeps its own root.
+    assert FuseSensorFilesProcessorStep(root="mine").root == "mine"
+    FusePolicy.from_pretrained(tabletop_fuse_checkpoint, dataset_meta=SimpleNamespace(root=new))
+    preprocessor, _ = make_fuse_pre_post_processors(policy.config, dataset_meta=SimpleNamespace(root=other))
+    step = next(s for s in preprocessor.steps if isinstance(s, FuseSensorFilesProcessorStep))
+    assert step.root == other and training_dataset_root() is None
+    FusePolicy.from_pretrained(tabletop_fuse_checkpoint, dataset_meta=SimpleNamespace(root=new))
+    FusePolicy.from_pretrained(tabletop_fuse_checkpoint)  # lerobot-eval: no data set
+    assert training_dataset_root() is None and FuseSensorFilesProcessorStep(root="saved").root == "saved"

@@ -36,7 +36,7 @@ from lerobot.configs import FeatureType, PipelineFeatureType, PolicyFeature
 from lerobot.processor import ProcessorStep, ProcessorStepRegistry, TransitionKey
 from torch import Tensor
 
-from lerobot_fuse.training_dataset import training_dataset_root
+from lerobot_fuse.training_dataset import take_training_dataset_root
 
 if TYPE_CHECKING:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -246,7 +246,7 @@ class FuseSensorFilesProcessorStep(ProcessorStep):
     _files: SensorFiles | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
-        training = training_dataset_root()
+        training = take_training_dataset_root("sensor_files")
         if training is not None and training != self.root:
             # Rebuilt from a checkpoint by `lerobot-train --policy.path` on another data set: that one's
             # files are the training batch's (`lerobot_fuse.training_dataset`).

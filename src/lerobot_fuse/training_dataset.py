@@ -5,24 +5,42 @@ does) rebuilds the preprocessor from CKPT's saved steps. LeRobot overrides the n
 with the new data set's, but it has no override for FuSe's steps, which would go on reading the sensor
 files and the language table of the data set CKPT was trained on (a missing file, or another task's
 instructions). LeRobot's `make_policy` hands the training data set's metadata to the policy just before
-`make_pre_post_processors` loads the steps, so `FusePolicy` records its root here and the steps built
-from a checkpoint take it. A policy built without a data set (`lerobot-eval`, acting) clears it, so a
-later evaluation in the same process never sees an earlier training's data set.
+`make_pre_post_processors` loads the steps, so `FusePolicy`, when built from a checkpoint with a data set,
+records its root here, and the next sensor-file step and the next language step built take it, once
+each. Any other `FusePolicy` (a fresh one, or one for `lerobot-eval` or acting) and FuSe's own processor
+factory clear it, so later steps in the same process never see an earlier run's data set.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+CONSUMERS = ("sensor_files", "language")
 _root: str | None = None
+_pending: set[str] = set()
 
 
 def set_training_dataset_root(root: str | Path | None) -> None:
     """Records the root of the data set the policy being built trains on (None: none)."""
     global _root
     _root = None if root is None else str(root)
+    _pending.clear()
+    if _root is not None:
+        _pending.update(CONSUMERS)
+
+
+def take_training_dataset_root(consumer: str) -> str | None:
+    """The recorded root for `consumer` (one of `CONSUMERS`), once; None when none is pending for it."""
+    if consumer not in CONSUMERS:
+        raise ValueError(
+            f"take_training_dataset_root: consumer must be one of {CONSUMERS}, found {consumer!r}"
+        )
+    if consumer not in _pending:
+        return None
+    _pending.discard(consumer)
+    return _root
 
 
 def training_dataset_root() -> str | None:
-    """The root recorded by the last `FusePolicy` built, or None when it was built without a data set."""
-    return _root
+    """The recorded root while a step has yet to take it, else None."""
+    return _root if _pending else None

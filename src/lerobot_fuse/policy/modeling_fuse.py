@@ -359,8 +359,10 @@ class FusePolicy(PreTrainedPolicy):
         """
         super().__init__(config)
         dataset_meta = kwargs.get("dataset_meta")
-        # The processor steps LeRobot loads next from a checkpoint read this data set's files.
-        set_training_dataset_root(getattr(dataset_meta, "root", None))
+        # Built from a checkpoint for training: LeRobot loads that checkpoint's processor steps next, and
+        # they must read this data set's files (otherwise nothing is recorded).
+        root = getattr(dataset_meta, "root", None) if weights_from_checkpoint else None
+        set_training_dataset_root(root)
         if dataset_meta is not None:
             config.add_sensor_file_features(getattr(dataset_meta, "root", None))
         config.validate_features()

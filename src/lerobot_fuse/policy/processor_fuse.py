@@ -36,7 +36,7 @@ from lerobot_fuse.policy.configuration_fuse import FuseConfig
 from lerobot_fuse.policy.input_checks import check_finite as _check_finite
 from lerobot_fuse.policy.input_checks import input_check_step
 from lerobot_fuse.sensor_files import FuseSensorFilesProcessorStep
-from lerobot_fuse.training_dataset import training_dataset_root
+from lerobot_fuse.training_dataset import set_training_dataset_root, take_training_dataset_root
 from lerobot_fuse.vocabulary import (
     AUDIO_MEL,
     AUDIO_WAVEFORM,
@@ -93,7 +93,9 @@ class FuseLanguageProcessorStep(ProcessorStep):
         # Rebuilt from a checkpoint by `lerobot-train --policy.path` on another data set: that data set's
         # tasks join the saved table (saved entries kept), so its frames keep their modal commands.
         added = 0
-        for task, entry in LanguageTable.from_dataset_root(training_dataset_root()).instructions.items():
+        for task, entry in LanguageTable.from_dataset_root(
+            take_training_dataset_root("language")
+        ).instructions.items():
             if task not in self._table.instructions:
                 self._table.add(task, entry)
                 added += 1
@@ -354,6 +356,9 @@ def make_fuse_pre_post_processors(
     from lerobot_fuse.backbones import backbone_spec
 
     dataset_root = _dataset_root(config, dataset_meta)
+    # Steps built here name their data set themselves; a root recorded for steps loaded from a
+    # checkpoint must not replace it (`lerobot_fuse.training_dataset`).
+    set_training_dataset_root(None)
     config.add_sensor_file_features(dataset_root)
     if any(key in config.input_features for key in config.sensor_keys):
         config.validate_features()
