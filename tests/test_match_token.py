@@ -5,7 +5,7 @@ import torch
 from fuse_fixtures import BACKBONE_TYPES, TACTILE, raw_batch
 
 from lerobot_fuse.match_token import MATCH
-from lerobot_fuse.vocabulary import MODALITIES
+from lerobot_fuse.vocabulary import COMBINATIONS, COMMAND_MASK, COMMAND_ORDER, COMMAND_TOKENS, MODALITIES
 
 
 def _acting(raw: dict) -> dict:
@@ -77,3 +77,55 @@ def test_the_actions_read_the_token(make_policy):
     with torch.no_grad():
         policy.model.match_token.embed.bias.add_(1.0)
     assert (policy.predict_action_chunk(batch, noise=noise) - base).abs().max() > 1e-4
+
+
+def test_the_generative_source_scores_the_tactile_command_against_touch(make_policy, table_path):
+    """match_source='generative': the token embeds the decoder's log-likelihood of the instruction's
+    tactile command given the tactile-only pass, computed here by hand; no tactile command: masked."""
+    policy, pre, _ = make_policy(match_token=True, match_source="generative", language_table_path=table_path)
+    policy.eval()
+    model = policy.model
+    tasks = ["Grab the silver keys.", "Grab the yellow block.", "Push the red button."]
+    raw = _acting(raw_batch(3, tasks=tasks))
+    batch = pre(raw)  # acting: the language step still adds the commands for this source
+    observation, sensors = model.observation_groups(batch)
+    others = {k: g for k, g in sensors.items() if k != MATCH}
+    tactile_command = COMMAND_ORDER.index("tactile")
+    with torch.no_grad():
+        readouts = model.readout_outputs(observation, others, [frozenset({"tactile"})])[0]
+        tokens = batch[COMMAND_TOKENS][:, tactile_command]
+        mask = batch[COMMAND_MASK][:, tactile_command].bool()
+        modality = torch.full((3,), COMBINATIONS.index(frozenset({"tactile"})))
+        log_probs = model.decoder._logits(readouts, modality, tokens).log_softmax(-1)
+        expected = []
+        for i in range(2):
+            ids = tokens[i, mask[i]].tolist() + [model.decoder.eos_token_id]
+            expected.append(sum(log_probs[i, t, token] for t, token in enumerate(ids)))
+        expected = torch.stack(expected)
+        embedded = model.match_token.embed(expected[:, None])[:, None]
+    torch.testing.assert_close(sensors[MATCH].tokens[:2], embedded)
+    # The button task has no tactile command: its token is masked, the others are shown.
+    assert sensors[MATCH].mask[:, 0].tolist() == [True, True, False]
+    # The texts differ between the two objects, so do their scores; other touch changes them too.
+    assert (expected[0] - expected[1]).abs() > 1e-4
+    touched = pre(dict(raw, **{TACTILE[0]: raw_batch(3, seed=5)[TACTILE[0]]}))
+    changed = model.observation_groups(touched)[1][MATCH].tokens[:2]
+    assert (changed - sensors[MATCH].tokens[:2]).abs().max() > 1e-6
+
+
+def test_the_generative_source_leaves_the_instruction_and_needs_its_loss(make_policy, table_path):
+    policy, pre, _ = make_policy(match_token=True, match_source="generative", language_table_path=table_path)
+    acting = pre(_acting(raw_batch(2)))
+    assert acting[COMMAND_TOKENS].shape[:2] == (2, len(COMMAND_ORDER))
+    # Acting keeps the instruction as given (no sampling, no rephrasing); the contrastive source's
+    # preprocessor adds no commands when acting.
+    _, plain_pre, _ = make_policy(match_token=True, language_table_path=table_path)
+    plain = plain_pre(_acting(raw_batch(2)))
+    assert COMMAND_TOKENS not in plain
+    torch.testing.assert_close(acting["observation.language.tokens"], plain["observation.language.tokens"])
+    with pytest.raises(KeyError, match=COMMAND_TOKENS):
+        policy.model.observation_groups(plain)
+    with pytest.raises(ValueError, match="match_source='generative' needs the generative loss.*beta=0"):
+        make_policy(match_token=True, match_source="generative", beta=0.0)
+    with pytest.raises(ValueError, match="match_source: expected one of"):
+        make_policy(match_token=True, match_source="clip")

@@ -64,6 +64,18 @@ class DescriptionDecoder(nn.Module):
         hidden = self.decoder(inputs, self.context_projection(context), tgt_mask=causal)
         return self.lm_head(self.norm(hidden))
 
+    def _targets(self, tokens: Tensor, token_mask: Tensor) -> tuple[Tensor, Tensor]:
+        """Clipped tokens and their targets: the tokens, eos right after the last real one, then -100."""
+        tokens = tokens[:, : self.max_length]
+        token_mask = token_mask[:, : self.max_length]
+        lengths = token_mask.sum(dim=1)
+        targets = torch.full(
+            (tokens.shape[0], tokens.shape[1] + 1), -100, dtype=torch.long, device=tokens.device
+        )
+        targets[:, :-1] = torch.where(token_mask, tokens, torch.full_like(tokens, -100))
+        targets[torch.arange(tokens.shape[0], device=tokens.device), lengths] = self.eos_token_id
+        return tokens, targets
+
     def loss(
         self, context: Tensor, modality: Tensor, tokens: Tensor, token_mask: Tensor, valid: Tensor
     ) -> Tensor:
@@ -76,20 +88,22 @@ class DescriptionDecoder(nn.Module):
             token_mask: (N, T) bool, true on real tokens.
             valid: (N,) bool; invalid descriptions (empty commands) add nothing.
         """
-        tokens = tokens[:, : self.max_length]
-        token_mask = token_mask[:, : self.max_length]
-        lengths = token_mask.sum(dim=1)
-        # Targets: the tokens, then eos right after the last real one, then ignored padding.
-        targets = torch.full(
-            (tokens.shape[0], tokens.shape[1] + 1), -100, dtype=torch.long, device=tokens.device
-        )
-        targets[:, :-1] = torch.where(token_mask, tokens, torch.full_like(tokens, -100))
-        targets[torch.arange(tokens.shape[0], device=tokens.device), lengths] = self.eos_token_id
+        tokens, targets = self._targets(tokens, token_mask)
         targets[~valid] = -100
         logits = self._logits(context, modality, tokens)
         if not (targets != -100).any():
             return logits.sum() * 0.0
         return F.cross_entropy(logits.flatten(0, 1), targets.flatten(), ignore_index=-100)
+
+    def log_likelihood(self, context: Tensor, modality: Tensor, tokens: Tensor, token_mask: Tensor) -> Tensor:
+        """Log-probability (N,) of each description given its context: its tokens and eos, summed.
+
+        Same arguments as `loss` (without `valid`); how well a text describes what the context shows.
+        """
+        tokens, targets = self._targets(tokens, token_mask)
+        logits = self._logits(context, modality, tokens)
+        log_probs = -F.cross_entropy(logits.transpose(1, 2), targets, ignore_index=-100, reduction="none")
+        return log_probs.sum(dim=1)
 
     @torch.no_grad()
     def generate(self, context: Tensor, modality: Tensor, max_length: int | None = None) -> list[list[int]]:

@@ -24,6 +24,8 @@ from lerobot_fuse.vocabulary import (
 
 SENSOR_NAMES = SENSORS
 AUXILIARY_PASS_LAYOUTS = ("packed", "masked", "shared_cameras")
+# What may score `match_token` (lerobot_fuse.match_token).
+MATCH_SOURCES = ("contrastive", "generative")
 
 
 @PreTrainedConfig.register_subclass("fuse")
@@ -129,6 +131,10 @@ class FuseConfig(PreTrainedConfig):
             action pass as one token, so the actions can use FuSe's learned comparison of what the
             sensors show with what the command asks for (`lerobot_fuse.match_token`). The score is
             detached: behaviour cloning does not train the contrastive head. Needs ``lambda_ > 0``.
+        match_source: What scores the match token: ``contrastive`` (the contrastive head, the
+            instruction against all sensors) or ``generative`` (the generative head's log-likelihood of
+            the instruction's tactile command, from the language table, given the tactile-only pass;
+            masked where the instruction has none). ``generative`` needs ``beta > 0`` and touch.
         rephrase_prob: Probability that the sampled command is replaced by one of its rephrasings.
         sample_instructions: Draw each training frame's instruction from its valid modal commands;
             False keeps the simple instruction.
@@ -193,6 +199,7 @@ class FuseConfig(PreTrainedConfig):
     beta: float = 1.0
     lambda_: float = 1.0
     match_token: bool = False
+    match_source: str = "contrastive"
     rephrase_prob: float = 0.5
     sample_instructions: bool = True
     language_table_path: str | None = None
@@ -224,10 +231,17 @@ class FuseConfig(PreTrainedConfig):
             raise ValueError(
                 f"n_obs_steps must be >= 1 (frames of state and touch), found {self.n_obs_steps}"
             )
-        if self.match_token and self.lambda_ <= 0:
+        if self.match_source not in MATCH_SOURCES:
+            raise ValueError(f"match_source: expected one of {MATCH_SOURCES}, found {self.match_source!r}")
+        if self.match_token and self.match_source == "contrastive" and self.lambda_ <= 0:
             raise ValueError(
                 "match_token needs the contrastive loss that trains its score: expected lambda_ > 0, "
                 f"found lambda_={self.lambda_}"
+            )
+        if self.match_token and self.match_source == "generative" and self.beta <= 0:
+            raise ValueError(
+                "match_source='generative' needs the generative loss that trains its score: expected "
+                f"beta > 0, found beta={self.beta}"
             )
         if self.n_action_steps > self.chunk_size:
             raise ValueError(
@@ -330,6 +344,12 @@ class FuseConfig(PreTrainedConfig):
                     f"tactile key '{key}' is not among the data set features (add 'tactile' to "
                     f"optional_sensors if some data has no touch)"
                 )
+        if self.match_token and self.match_source == "generative" and not self.has_tactile:
+            raise ValueError(
+                "match_source='generative' scores the instruction's tactile command against touch: expected "
+                f"the tactile keys {list(self.tactile_keys)} among the features, found "
+                f"{sorted(self.sensor_features) or 'none'}"
+            )
 
     def add_sensor_file_features(self, root: str | Path | None) -> None:
         """Adds the features a data set keeps in FuSe sensor files (``meta/fuse_sensors.json``).

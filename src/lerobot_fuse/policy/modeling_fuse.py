@@ -26,7 +26,13 @@ from lerobot_fuse.contrastive import ContrastiveHead, text_identity
 from lerobot_fuse.encoders import AudioEncoder, TactileEncoder
 from lerobot_fuse.generative import DescriptionDecoder, combination_index
 from lerobot_fuse.history import HISTORY, STATE_WINDOW, HistoryQueue, ObservationHistory, split_window
-from lerobot_fuse.match_token import MATCH, MatchToken, contrastive_score
+from lerobot_fuse.match_token import (
+    GENERATIVE_MATCH_SENSORS,
+    MATCH,
+    MatchToken,
+    contrastive_score,
+    generative_score,
+)
 from lerobot_fuse.policy.configuration_fuse import FuseConfig
 from lerobot_fuse.policy.input_checks import check_finite
 from lerobot_fuse.readouts import AttentionPooling, LanguageReadouts
@@ -189,7 +195,7 @@ class FuseModel(nn.Module):
 
         With observation history the past states join the sensor groups as `HISTORY` (no sensor of the
         auxiliary passes, so only the action pass shows them); with `match_token` so does the `MATCH`
-        token, the contrastive score of this observation against the instruction.
+        token, the score of this observation against the instruction (`config.match_source`).
         """
         _require(batch, OBS_LANGUAGE_TOKENS, "the tokenised instruction")
         _require(batch, OBS_LANGUAGE_ATTENTION_MASK, "the instruction's attention mask")
@@ -202,16 +208,32 @@ class FuseModel(nn.Module):
             mask = torch.ones(tokens.shape[:2], dtype=torch.bool, device=tokens.device)
             sensors[HISTORY] = TokenGroup(HISTORY, Role.CONTEXT, tokens, mask)
         if self.match_token is not None:
-            with torch.no_grad():  # behaviour cloning never trains the contrastive head through the token
-                readouts = self.readout_outputs(observation, sensors, [frozenset(MODALITIES)])[0]
-                score = contrastive_score(
-                    self.contrastive,
-                    readouts,
-                    self.backbone.text_features(batch[OBS_LANGUAGE_TOKENS]),
-                    batch[OBS_LANGUAGE_ATTENTION_MASK].bool(),
-                )
-            sensors[MATCH] = self.match_token(score)
+            with torch.no_grad():  # behaviour cloning never trains the auxiliary heads through the token
+                score, present = self._match_score(batch, observation, sensors)
+            sensors[MATCH] = self.match_token(score, present)
         return observation, sensors
+
+    def _match_score(
+        self, batch: dict[str, Tensor], observation: Observation, sensors: dict[str, TokenGroup]
+    ) -> tuple[Tensor, Tensor | None]:
+        """The match token's score (B,) and which samples have one (None: all)."""
+        if self.config.match_source == "contrastive":
+            readouts = self.readout_outputs(observation, sensors, [frozenset(MODALITIES)])[0]
+            score = contrastive_score(
+                self.contrastive,
+                readouts,
+                self.backbone.text_features(batch[OBS_LANGUAGE_TOKENS]),
+                batch[OBS_LANGUAGE_ATTENTION_MASK].bool(),
+            )
+            return score, None
+        needed = "the modal commands (the FuSe language step adds them when match_source='generative')"
+        index = COMMAND_INDEX[GENERATIVE_MATCH_SENSORS]
+        tokens = _require(batch, COMMAND_TOKENS, needed)[:, index]
+        mask = _require(batch, COMMAND_MASK, needed)[:, index].bool()
+        valid = _require(batch, COMMAND_VALID, needed)[:, index].bool()
+        readouts = self.readout_outputs(observation, sensors, [GENERATIVE_MATCH_SENSORS])[0]
+        score = generative_score(self.decoder, readouts, tokens, mask)
+        return torch.where(valid, score, torch.zeros_like(score)), valid
 
     def action_prefix(self, observation: Observation, sensors: dict[str, TokenGroup]) -> list[TokenGroup]:
         return self.backbone.prefix(observation, list(sensors.values()), with_language=True)

@@ -66,7 +66,8 @@ class FuseLanguageProcessorStep(ProcessorStep):
     A transition that carries actions is a training (or offline evaluation) transition: its `task` is
     replaced by a command drawn uniformly from the task's valid modal commands (rephrased with
     probability `rephrase_prob`), and the 9 modal commands are tokenised for the auxiliary losses. A
-    transition without actions (acting in an environment) keeps its instruction as given.
+    transition without actions (acting in an environment) keeps its instruction as given, and gets its
+    modal commands only with `commands_at_inference` (what `match_source='generative'` reads).
 
     Attributes:
         language_table: The `fuse_language.json` contents (saved with the checkpoint).
@@ -75,6 +76,7 @@ class FuseLanguageProcessorStep(ProcessorStep):
         rephrase_prob: Probability of replacing the sampled command by a rephrasing.
         sample_instructions: Whether to sample at all (False keeps the simple instruction).
         seed: Seed of the sampler.
+        commands_at_inference: Also tokenise the modal commands of a transition without actions.
     """
 
     language_table: dict = field(default_factory=dict)
@@ -83,6 +85,7 @@ class FuseLanguageProcessorStep(ProcessorStep):
     rephrase_prob: float = 0.5
     sample_instructions: bool = True
     seed: int = 0
+    commands_at_inference: bool = False
     _table: LanguageTable = field(init=False, repr=False)
     _tokenizer: Any = field(default=None, init=False, repr=False)
     _rng: random.Random = field(init=False, repr=False)
@@ -129,16 +132,17 @@ class FuseLanguageProcessorStep(ProcessorStep):
     def __call__(self, transition: dict) -> dict:
         complementary = dict(transition.get(TransitionKey.COMPLEMENTARY_DATA) or {})
         task = complementary.get("task")
-        if task is None or transition.get(TransitionKey.ACTION) is None:
+        training = transition.get(TransitionKey.ACTION) is not None
+        if task is None or not (training or self.commands_at_inference):
             return transition
         simple_tasks = [t.rstrip("\n") for t in ([task] if isinstance(task, str) else task)]
         entries = [self._table.entry(t) for t in simple_tasks]
-        indices, instructions = [0] * len(entries), list(simple_tasks)
-        if self.sample_instructions:
+        indices = [0] * len(entries)
+        if training and self.sample_instructions:
             drawn = [sample_instruction(e, self._rng, self.rephrase_prob) for e in entries]
             indices = [i for i, _ in drawn]
             instructions = [text for _, text in drawn]
-        complementary["task"] = instructions[0] if isinstance(task, str) else instructions
+            complementary["task"] = instructions[0] if isinstance(task, str) else instructions
         observation = dict(transition.get(TransitionKey.OBSERVATION) or {})
         encoded = [self._encode_commands(t, e) for t, e in zip(simple_tasks, entries, strict=True)]
         observation[COMMAND_TOKENS] = torch.stack([ids for ids, _ in encoded])
@@ -161,6 +165,7 @@ class FuseLanguageProcessorStep(ProcessorStep):
             "rephrase_prob": self.rephrase_prob,
             "sample_instructions": self.sample_instructions,
             "seed": self.seed,
+            "commands_at_inference": self.commands_at_inference,
         }
 
     def transform_features(
@@ -380,6 +385,7 @@ def make_fuse_pre_post_processors(
             max_length=config.max_description_length,
             rephrase_prob=config.rephrase_prob,
             sample_instructions=config.sample_instructions,
+            commands_at_inference=config.match_token and config.match_source == "generative",
         ),
         *text_steps,
         steps.to_device,
