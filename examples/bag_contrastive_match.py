@@ -10,6 +10,8 @@ and, for the plain instruction, the mean score on as many frames touching nothin
 named object against those (a score that is as high while searching cannot say "lift" on its own).
 The row "as in training" scores the instruction the training preprocessor hands the action pass (a
 sampled modal command, rephrased with probability `rephrase_prob`): what `--policy.match_token` sees.
+The row "generative: tactile" is `--policy.match_source=generative`'s score instead: the generative
+head's log-likelihood of the frame's tactile command given the tactile-only pass.
 For a checkpoint trained with `--policy.match_token=true` it also prints whether the actions read the
 token: the behaviour-cloning loss on the same frames as recorded and with the scores of the frames on
 the named object and of those on another object exchanged (a policy that acts on the token loses much).
@@ -36,10 +38,11 @@ from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 from lerobot.utils.constants import OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
 
-from lerobot_fuse.match_token import contrastive_score
+from lerobot_fuse.match_token import GENERATIVE_MATCH_SENSORS, contrastive_score, generative_score
 from lerobot_fuse.policy.loading import load_policy_and_processors
 from lerobot_fuse.sensor_files import load_frame
 from lerobot_fuse.vocabulary import (
+    COMMAND_INDEX,
     COMMAND_MASK,
     COMMAND_ORDER,
     COMMAND_TOKENS,
@@ -143,34 +146,49 @@ def main() -> None:
                     batch[OBS_LANGUAGE_ATTENTION_MASK].bool(),
                 )
             )
+            tactile = COMMAND_INDEX[GENERATIVE_MATCH_SENSORS]
+            touch_readouts = model.readout_outputs(observation, sensors, [GENERATIVE_MATCH_SENSORS])[0]
+            per_type.append(
+                generative_score(
+                    model.decoder,
+                    touch_readouts,
+                    batch[COMMAND_TOKENS][:, tactile],
+                    batch[COMMAND_MASK][:, tactile].bool(),
+                )
+            )
             scores.append(torch.stack(per_type, dim=1))
             valid.append(
                 torch.cat(
                     [
                         batch[COMMAND_VALID][:, list(CONTRASTIVE_COMMANDS)].bool(),
                         torch.ones_like(batch[COMMAND_VALID][:, :1], dtype=torch.bool),
+                        batch[COMMAND_VALID][:, tactile : tactile + 1].bool(),
                     ],
                     dim=1,
                 )
             )
     scores, valid = torch.cat(scores), torch.cat(valid)
-    untouched_scores, scores, valid = scores[decided:], scores[:decided], valid[:decided]
+    untouched_scores, untouched_valid = scores[decided:], valid[decided:]
+    scores, valid = scores[:decided], valid[:decided]
     print(f"{'command':<24}{'AUC':>7}{'on target':>11}{'on other':>10}{'frames':>8}")
-    names = [COMMAND_ORDER[k] for k in CONTRASTIVE_COMMANDS] + ["as in training"]
+    names = [COMMAND_ORDER[k] for k in CONTRASTIVE_COMMANDS] + ["as in training", "generative: tactile"]
     for column, name in enumerate(names):
         keep = valid[:, column]
         if keep.sum() == 0 or positive[keep].all() or not positive[keep].any():
             continue
         s, p = scores[keep, column], positive[keep]
         print(f"{name:<24}{roc_auc(s, p):>7.3f}{s[p].mean():>11.3f}{s[~p].mean():>10.3f}{int(keep.sum()):>8}")
-    column = CONTRASTIVE_COMMANDS.index(SIMPLE_COMMAND)
-    target_scores = scores[positive, column]
-    both = torch.cat([target_scores, untouched_scores[:, column]])
-    print(
-        f"{COMMAND_ORDER[SIMPLE_COMMAND]} on {len(untouched_scores)} frames touching nothing: "
-        f"mean {untouched_scores[:, column].mean():.3f}; AUC of the named object against them "
-        f"{roc_auc(both, torch.arange(len(both)) < len(target_scores)):.3f}"
-    )
+    for name, column in (
+        (COMMAND_ORDER[SIMPLE_COMMAND], CONTRASTIVE_COMMANDS.index(SIMPLE_COMMAND)),
+        (names[-1], -1),
+    ):
+        target_scores = scores[positive & valid[:, column], column]
+        idle = untouched_scores[untouched_valid[:, column], column]
+        both = torch.cat([target_scores, idle])
+        print(
+            f"{name} on {len(idle)} frames touching nothing: mean {idle.mean():.3f}; AUC of the named "
+            f"object against them {roc_auc(both, torch.arange(len(both)) < len(target_scores)):.3f}"
+        )
     if policy.config.match_token:
         count = min(int(positive.sum()), int((~positive).sum()), 48)
         first_other = int(positive.sum())
@@ -191,8 +209,8 @@ class _ExchangedScores(torch.nn.Module):
         super().__init__()
         self.token = token
 
-    def forward(self, score: torch.Tensor):
-        return self.token(score.flip(0))
+    def forward(self, score: torch.Tensor, present: torch.Tensor | None = None):
+        return self.token(score.flip(0), None if present is None else present.flip(0))
 
 
 def token_sensitivity(policy, preprocessor, items: list[dict]) -> tuple[float, float]:
