@@ -13,7 +13,7 @@ the contrastive head, which keeps the head's meaning what its own loss makes it.
 instruction's tactile command (from the language table: how the named object feels, in words) given the
 tactile-only pass, i.e. how well the command describes what the fingers feel. On the bag's decision
 frames this separates the named object from another far better than the contrastive score (ROC AUC 1.00
-against 0.51 for one checkpoint; docs/reproduce.md B32), and the actions take a match only when it is
+against 0.51 for one checkpoint; docs/reproduce.md B33), and the actions take a match only when it is
 nearly exact (B24-B27). A frame whose instruction has no tactile command gets a masked token.
 """
 
