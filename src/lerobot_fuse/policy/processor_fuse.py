@@ -137,11 +137,12 @@ class FuseLanguageProcessorStep(ProcessorStep):
             return transition
         simple_tasks = [t.rstrip("\n") for t in ([task] if isinstance(task, str) else task)]
         entries = [self._table.entry(t) for t in simple_tasks]
-        indices = [0] * len(entries)
+        indices, instructions = [0] * len(entries), list(simple_tasks)
         if training and self.sample_instructions:
             drawn = [sample_instruction(e, self._rng, self.rephrase_prob) for e in entries]
             indices = [i for i, _ in drawn]
             instructions = [text for _, text in drawn]
+        if training:  # acting keeps the instruction exactly as given
             complementary["task"] = instructions[0] if isinstance(task, str) else instructions
         observation = dict(transition.get(TransitionKey.OBSERVATION) or {})
         encoded = [self._encode_commands(t, e) for t, e in zip(simple_tasks, entries, strict=True)]
