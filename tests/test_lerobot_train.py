@@ -330,3 +330,40 @@ def test_a_recorded_training_root_reaches_only_steps_loaded_from_a_checkpoint(
     FusePolicy.from_pretrained(tabletop_fuse_checkpoint, dataset_meta=SimpleNamespace(root=new))
     FusePolicy.from_pretrained(tabletop_fuse_checkpoint)  # lerobot-eval: no data set
     assert training_dataset_root() is None and FuseSensorFilesProcessorStep(root="saved").root == "saved"
+
+
+def test_switching_the_generative_match_on_over_a_checkpoint_makes_acting_tokenise_the_commands(
+    tabletop_fuse_checkpoint, tmp_path
+):
+    # `lerobot-train --policy.path=CKPT --policy.match_token=true --policy.match_source=generative`: LeRobot
+    # rebuilds CKPT's preprocessor, whose language step was saved without commands at inference; acting
+    # with the new policy would then miss the command tokens its match token reads (a KeyError at eval).
+    from types import SimpleNamespace
+
+    from lerobot.processor import PolicyProcessorPipeline
+
+    from lerobot_fuse.policy.configuration_fuse import FuseConfig
+    from lerobot_fuse.policy.modeling_fuse import FusePolicy
+    from lerobot_fuse.policy.processor_fuse import FuseLanguageProcessorStep
+    from lerobot_fuse.training_dataset import set_training_dataset_root
+
+    def language_step_after(config: FuseConfig | None) -> FuseLanguageProcessorStep:
+        kwargs = {} if config is None else {"config": config}
+        meta = SimpleNamespace(root=str(tmp_path))
+        FusePolicy.from_pretrained(tabletop_fuse_checkpoint, dataset_meta=meta, **kwargs)
+        pipeline = PolicyProcessorPipeline.from_pretrained(
+            tabletop_fuse_checkpoint, config_filename="policy_preprocessor.json"
+        )
+        return next(s for s in pipeline.steps if isinstance(s, FuseLanguageProcessorStep))
+
+    saved = FuseConfig.from_pretrained(tabletop_fuse_checkpoint)
+    assert not saved.reads_commands_when_acting
+    try:
+        assert not language_step_after(None).commands_at_inference
+        switched = FuseConfig.from_pretrained(tabletop_fuse_checkpoint)
+        switched.match_token, switched.match_source = True, "generative"
+        assert language_step_after(switched).commands_at_inference
+        # Taken once, like the root: a step built afterwards keeps its own flag.
+        assert not FuseLanguageProcessorStep().commands_at_inference
+    finally:
+        set_training_dataset_root(None)

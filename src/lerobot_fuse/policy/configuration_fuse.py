@@ -238,7 +238,7 @@ class FuseConfig(PreTrainedConfig):
                 "match_token needs the contrastive loss that trains its score: expected lambda_ > 0, "
                 f"found lambda_={self.lambda_}"
             )
-        if self.match_token and self.match_source == "generative" and self.beta <= 0:
+        if self.reads_commands_when_acting and self.beta <= 0:
             raise ValueError(
                 "match_source='generative' needs the generative loss that trains its score: expected "
                 f"beta > 0, found beta={self.beta}"
@@ -294,6 +294,11 @@ class FuseConfig(PreTrainedConfig):
         return [k for k, ft in self.input_features.items() if ft.type is FeatureType.VISUAL]
 
     @property
+    def reads_commands_when_acting(self) -> bool:
+        """Whether acting needs the instruction's modal commands (the generative match token reads them)."""
+        return self.match_token and self.match_source == "generative"
+
+    @property
     def has_tactile(self) -> bool:
         return any(k in self.sensor_features for k in self.tactile_keys) or TACTILE in self.optional_sensors
 
@@ -344,7 +349,7 @@ class FuseConfig(PreTrainedConfig):
                     f"tactile key '{key}' is not among the data set features (add 'tactile' to "
                     f"optional_sensors if some data has no touch)"
                 )
-        if self.match_token and self.match_source == "generative" and not self.has_tactile:
+        if self.reads_commands_when_acting and not self.has_tactile:
             raise ValueError(
                 "match_source='generative' scores the instruction's tactile command against touch: expected "
                 f"the tactile keys {list(self.tactile_keys)} among the features, found "

@@ -384,7 +384,7 @@ class FusePolicy(PreTrainedPolicy):
         # Built from a checkpoint for training: LeRobot loads that checkpoint's processor steps next, and
         # they must read this data set's files (otherwise nothing is recorded).
         root = getattr(dataset_meta, "root", None) if weights_from_checkpoint else None
-        set_training_dataset_root(root)
+        set_training_dataset_root(root, config.reads_commands_when_acting)
         if dataset_meta is not None:
             config.add_sensor_file_features(getattr(dataset_meta, "root", None))
         config.validate_features()

@@ -36,7 +36,11 @@ from lerobot_fuse.policy.configuration_fuse import FuseConfig
 from lerobot_fuse.policy.input_checks import check_finite as _check_finite
 from lerobot_fuse.policy.input_checks import input_check_step
 from lerobot_fuse.sensor_files import FuseSensorFilesProcessorStep
-from lerobot_fuse.training_dataset import set_training_dataset_root, take_training_dataset_root
+from lerobot_fuse.training_dataset import (
+    set_training_dataset_root,
+    take_training_dataset_root,
+    training_commands_at_inference,
+)
 from lerobot_fuse.vocabulary import (
     AUDIO_MEL,
     AUDIO_WAVEFORM,
@@ -93,6 +97,12 @@ class FuseLanguageProcessorStep(ProcessorStep):
 
     def __post_init__(self) -> None:
         self._table = LanguageTable.from_dict(self.language_table) if self.language_table else LanguageTable()
+        # Rebuilt from a checkpoint for a run that switched `match_source='generative'` on (or off): the
+        # saved flag is the old policy's.
+        wanted = training_commands_at_inference()
+        if wanted is not None and wanted != self.commands_at_inference:
+            logging.info("language step: commands_at_inference %s, as the policy being trained reads", wanted)
+            self.commands_at_inference = wanted
         # Rebuilt from a checkpoint by `lerobot-train --policy.path` on another data set: that data set's
         # tasks join the saved table (saved entries kept), so its frames keep their modal commands.
         added = 0
@@ -386,7 +396,7 @@ def make_fuse_pre_post_processors(
             max_length=config.max_description_length,
             rephrase_prob=config.rephrase_prob,
             sample_instructions=config.sample_instructions,
-            commands_at_inference=config.match_token and config.match_source == "generative",
+            commands_at_inference=config.reads_commands_when_acting,
         ),
         *text_steps,
         steps.to_device,
