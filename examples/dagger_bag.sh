@@ -20,6 +20,9 @@
 #   ROUND_INIT [backbone]  what the round-1 training starts from: `backbone` (the tabletop recipe) or
 #                          `base` (LeRobot's finetuning of the base checkpoint, --policy.path; cheaper)
 #   ROUND_STEPS [2000]     training steps of the round-1 policy
+#   MATCH [none]           generative: FuSe with `--policy.match_token=true --policy.match_source=generative`
+#                          (the generative head's score of touch against the instruction's tactile command
+#                          as a token of the action pass; docs/reproduce.md B34, B39-B42); fuse only
 # A FuSe step costs 1.3-1.8 s here, so each 2000 steps take about 50 minutes on 2 CPU cores.
 set -euo pipefail
 
@@ -30,6 +33,7 @@ BASE_STEPS=${BASE_STEPS:-2000}
 ROUND_INIT=${ROUND_INIT:-backbone}
 ROUND_STEPS=${ROUND_STEPS:-2000}
 POLICY=${POLICY:-fuse}
+MATCH=${MATCH:-none}
 export HF_HUB_OFFLINE=1 OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 BACKBONE=$(realpath -m "${BACKBONE:-$OUT/backbone}")
 DEMOS=$OUT/data/demos
@@ -38,6 +42,14 @@ case $POLICY in
     vision) RECORD_FLAGS=(--vision-only) EVAL_FLAGS=(--env.sensors=vision) ;;
     *) echo "POLICY: expected fuse or vision, found '$POLICY'" >&2; exit 2 ;;
 esac
+case $MATCH in
+    none) MATCH_FLAGS=() ;;
+    generative) MATCH_FLAGS=(--policy.match_token=true --policy.match_source=generative) ;;
+    *) echo "MATCH: expected none or generative, found '$MATCH'" >&2; exit 2 ;;
+esac
+if [[ $MATCH != none && $POLICY != fuse ]]; then
+    echo "MATCH=$MATCH needs POLICY=fuse (the match token is FuSe's), found POLICY=$POLICY" >&2; exit 2
+fi
 mkdir -p "$OUT/logs" "$OUT/data" "$OUT/done"
 
 # log, stage (skip a stage marked done, redo an interrupted one) and ckpt.
@@ -68,7 +80,7 @@ train() {
     local name=$1 data=$2 steps=$3 init=${4:-}
     local start flags
     if [[ $POLICY == fuse ]]; then
-        start=(--policy.type=fuse --policy.backbone_path="$BACKBONE") flags=("${FUSE_FLAGS[@]}")
+        start=(--policy.type=fuse --policy.backbone_path="$BACKBONE") flags=("${FUSE_FLAGS[@]}" "${MATCH_FLAGS[@]}")
     else
         start=(--policy.path="$BACKBONE") flags=("${VISION_FLAGS[@]}")
     fi
