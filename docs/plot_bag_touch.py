@@ -2,7 +2,7 @@
 
 Usage: python docs/plot_bag_touch.py docs/bag_touch.json docs/bag_touch.png
 
-Each bar is one `lerobot-eval` on 50 new bag scenes with its 95% Wilson interval; the lighter part on top
+Each bar is `lerobot-eval` on 50 new bag scenes (200 where its label says so) with its 95% Wilson interval; the lighter part on top
 is the partial successes (the target touched). The dashed line is what a policy that cannot feel reaches
 by picking a pocket at random (one in three).
 """
@@ -33,7 +33,7 @@ def main(source: str, target: str) -> None:
     axis.axhline(100 / 3, color="gray", ls="--", lw=0.8)
     axis.text(len(runs) - 0.5, 100 / 3 + 1.5, "random pocket", color="gray", fontsize=7, ha="right")
     axis.set_xticks(range(len(runs)), [run["label"] for run in runs], fontsize=7, rotation=35, ha="right")
-    axis.set_ylabel("success on 50 new bag scenes (%)")
+    axis.set_ylabel("success on new bag scenes (%)")
     axis.set_ylim(0, 100)
     axis.set_title(data.get("title", "bag task"), fontsize=10)
     figure.tight_layout()
