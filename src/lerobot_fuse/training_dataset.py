@@ -8,7 +8,8 @@ instructions). LeRobot's `make_policy` hands the training data set's metadata to
 `make_pre_post_processors` loads the steps, so `FusePolicy`, when built from a checkpoint with a data set,
 records its root here, and the next sensor-file step and the next language step built take it, once
 each. The language step also takes whether the policy being trained reads the modal commands when acting
-(`match_source='generative'`, which the run may have switched on over a checkpoint that had it off). Any other `FusePolicy` (a fresh one, or one for `lerobot-eval` or acting) and FuSe's own processor
+(`match_source='generative'`, which the run may have switched on over a checkpoint that had it off).
+Any other `FusePolicy` (a fresh one, or one for `lerobot-eval` or acting) and FuSe's own processor
 factory clear it, so later steps in the same process never see an earlier run's data set.
 """
 
