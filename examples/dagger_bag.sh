@@ -22,7 +22,7 @@
 #   ROUND_STEPS [2000]     training steps of the round-1 policy
 #   MATCH [none]           generative: FuSe with `--policy.match_token=true --policy.match_source=generative`
 #                          (the generative head's score of touch against the instruction's tactile command
-#                          as a token of the action pass; docs/reproduce.md B34, B39-B43); fuse only
+#                          as a token of the action pass; docs/reproduce.md B34, B39-B43, B47-B48); fuse only
 # A FuSe step costs 1.3-1.8 s here, so each 2000 steps take about 50 minutes on 2 CPU cores.
 set -euo pipefail
 
