@@ -6,7 +6,8 @@
 # draws a new chunk, and a training on both.
 #
 # Usage: OUT=runs/dagger_bag bash examples/dagger_bag.sh
-#        POLICY=vision BACKBONE=runs/dagger_bag/backbone OUT=runs/dagger_bag_vision bash examples/dagger_bag.sh
+#        POLICY=vision BACKBONE=runs/dagger_bag/backbone OUT=runs/dagger_bag_vision \
+#            bash examples/dagger_bag.sh
 # Environment (defaults in brackets):
 #   POLICY [fuse]          fuse: FuSe with touch and sound; vision: SmolVLA on `--vision-only` recordings
 #   BACKBONE [$OUT/backbone]  an existing make-tiny-backbone output may be named here (the two policies
@@ -58,7 +59,8 @@ source "$(dirname "${BASH_SOURCE[0]}")/dagger_stages.sh"
 # The `tiny` model size of the FuSe encoders and heads (rows B1-B27), VLM frozen, chunks of 4.
 FUSE_FLAGS=(
     --policy.train_vlm=false --policy.chunk_size=4 --policy.n_action_steps=4 --policy.optimizer_lr=1e-3
-    --policy.scheduler_warmup_steps=100 --policy.optimizer_weight_decay=0.01 --policy.optimizer_grad_clip_norm=1.0
+    --policy.scheduler_warmup_steps=100 --policy.optimizer_weight_decay=0.01
+    --policy.optimizer_grad_clip_norm=1.0
     '--policy.tactile_keys=["observation.tactile.left","observation.tactile.right"]'
     --policy.tactile_encoder=vit_tiny_patch16_224 --policy.tactile_size=32 --policy.tactile_encoder_width=32
     --policy.tactile_encoder_depth=1 --policy.audio_sample_rate=8000 --policy.audio_n_fft=256
@@ -71,8 +73,9 @@ FUSE_FLAGS=(
 
 # SmolVLA as rows 39 and 60-71 train it (VLM frozen, expert trained).
 VISION_FLAGS=(
-    --policy.vlm_model_name="$BACKBONE/vlm" --policy.train_expert_only=true --policy.freeze_vision_encoder=true
-    --policy.optimizer_lr=1e-3 --policy.scheduler_warmup_steps=100 --policy.push_to_hub=false --policy.device=cpu
+    --policy.vlm_model_name="$BACKBONE/vlm" --policy.train_expert_only=true
+    --policy.freeze_vision_encoder=true --policy.optimizer_lr=1e-3 --policy.scheduler_warmup_steps=100
+    --policy.push_to_hub=false --policy.device=cpu
 )
 
 # train NAME DATA STEPS INIT: the policy from the backbone, or (INIT a checkpoint) from that checkpoint.
