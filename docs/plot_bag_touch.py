@@ -2,9 +2,9 @@
 
 Usage: python docs/plot_bag_touch.py docs/bag_touch.json docs/bag_touch.png
 
-Each bar is `lerobot-eval` on 50 new bag scenes (200 where its label says so) with its 95% Wilson interval; the lighter part on top
-is the partial successes (the target touched). The dashed line is what a policy that cannot feel reaches
-by picking a pocket at random (one in three).
+Each bar is `lerobot-eval` on 50 new bag scenes (200 where its label says so) with its 95% Wilson
+interval; the lighter part on top is the partial successes (the target touched). The dashed line is
+what a policy that cannot feel reaches by picking a pocket at random (one in three).
 """
 
 import json
