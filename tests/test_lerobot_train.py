@@ -29,12 +29,15 @@ def run_train(args: list[str]) -> str:
 
 
 def run_process_group(command: list[str], env: dict[str, str], timeout: float) -> tuple[int | None, str]:
-    """Runs `command` in a session of its own and returns its exit code and output.
+    """Runs `command` and returns its exit code and output.
 
-    On timeout every process of the session (torchrun's workers too) gets SIGABRT first, so that each
-    Python process prints where it is stuck (`PYTHONFAULTHANDLER`), then SIGKILL; the exit code is then
-    None and the output holds those stacks. The processes are aborted one at a time: they share one
-    pipe, and aborted at once their stacks came out interleaved character by character (2026-12-18 CI).
+    On timeout every process it started, at any depth, gets SIGABRT first, so that each Python process
+    prints where it is stuck (`PYTHONFAULTHANDLER`), then SIGKILL; the exit code is then None and the
+    output holds those stacks. The processes are found by parent links, not by session: torchrun starts
+    each worker in a session of its own, and a kill of torchrun's session left the workers holding the
+    output pipe, so that reading it never ended (the 2026-12-22 CI hung 90 min there). They are aborted one
+    at a time, workers first: they share one pipe, and aborted at once their stacks came out interleaved
+    character by character (2026-12-18 CI).
     """
     env = {**env, "PYTHONFAULTHANDLER": "1"}
     with subprocess.Popen(
@@ -43,30 +46,38 @@ def run_process_group(command: list[str], env: dict[str, str], timeout: float) -
         try:
             output, _ = process.communicate(timeout=timeout)
         except subprocess.TimeoutExpired:
-            for pid in _session_members(process.pid):
+            # Taken before any signal: once a parent dies its children are re-parented and out of reach.
+            tree = _descendants(process.pid)
+            for pid in reversed(tree):
                 with contextlib.suppress(ProcessLookupError):
                     os.kill(pid, signal.SIGABRT)
                 time.sleep(0.5)  # lets this process write its stack before the next one starts
+            time.sleep(2)
+            for pid in tree:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
             try:
                 output, _ = process.communicate(timeout=20)
             except subprocess.TimeoutExpired:
-                os.killpg(process.pid, signal.SIGKILL)
-                output, _ = process.communicate()
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(process.pid, signal.SIGKILL)  # a worker that outlived torchrun's agent
+                # A process started after the snapshot still holds the pipe: stop reading rather than wait.
+                output = f"(the output pipe was still open 20 s after the kill; processes {tree})"
             return None, output
     return process.returncode, output
 
 
-def _session_members(session: int) -> list[int]:
-    """Process ids of the session `session` (Linux `/proc`), its leader first."""
-    members = []
+def _descendants(root: int) -> list[int]:
+    """`root` and every process below it (Linux `/proc` parent links), parents before their children."""
+    children: dict[int, list[int]] = {}
     for entry in os.listdir("/proc"):
         if entry.isdigit():
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                if os.getsid(int(entry)) == session:
-                    members.append(int(entry))
-    return sorted(members, key=lambda pid: pid != session)
+            with contextlib.suppress(OSError):
+                # The parent id is the 2nd field after the parenthesised command name, which may hold spaces.
+                stat = Path(f"/proc/{entry}/stat").read_text()
+                children.setdefault(int(stat.rsplit(")", 1)[1].split()[1]), []).append(int(entry))
+    tree = [root]
+    for pid in tree:
+        tree.extend(children.get(pid, []))
+    return tree
 
 
 def two_step_args(
@@ -217,12 +228,14 @@ def test_describe_command_matches_the_policy(trained_run, dataset_root):
 
 
 def test_a_hung_run_is_stopped_with_every_process_stack():
-    # A parent and the child it started both sleep past the timeout, as torchrun and a stuck worker would.
-    # The parent sleeps only once the child runs, so that both are in the session when the timeout comes.
+    # A parent and the child it started both sleep past the timeout, as torchrun and a stuck worker would;
+    # the child runs in a session of its own, as torchrun starts its workers. The parent sleeps only once
+    # the child runs, so that both exist when the timeout comes.
     child = "import time\nprint('child running', flush=True)\ntime.sleep(120)"
     parent = (
         "import subprocess, sys, time\n"
-        f"child = subprocess.Popen([sys.executable, '-c', {child!r}], stdout=subprocess.PIPE, text=True)\n"
+        f"child = subprocess.Popen([sys.executable, '-c', {child!r}], stdout=subprocess.PIPE, text=True,\n"
+        "                         start_new_session=True)\n"
         "child.stdout.readline()\n"
         "time.sleep(120)"
     )
@@ -231,8 +244,8 @@ def test_a_hung_run_is_stopped_with_every_process_stack():
     assert returncode is None
     assert time.monotonic() - started < 60
     assert output.count("Fatal Python error: Aborted") == 2, output
-    # Each stack, whole, names the line its process sleeps on: the parent's fourth, the child's third.
-    assert 'File "<string>", line 4 in <module>' in output, output
+    # Each stack, whole, names the line its process sleeps on: the parent's fifth, the child's third.
+    assert 'File "<string>", line 5 in <module>' in output, output
     assert 'File "<string>", line 3 in <module>' in output, output
 
 
