@@ -5,8 +5,11 @@ squeezing pockets and never commits. For each episode (seeds `--seed`, `--seed +
 `lerobot-eval --seed` uses them) this records whether it succeeded, lifted another object (the episode
 ends there), touched the target, ran out of time, and how often the gripper closed. "Right when lifting"
 (successes over successes plus wrong lifts) near one in three means the lift does not depend on what the
-fingers feel; near 1, the policy lifts only the named object. The policy's own sampling noise differs
-from `lerobot-eval`'s, so its success rate differs by run noise.
+fingers feel; near 1, the policy lifts only the named object. "Success by pocket" splits the episodes by
+the target's place in the in-order search (0: the leftmost pocket, which the in-order expert squeezes
+first): a policy that lifts whatever it touches first succeeds only at 0, one that cannot move on after a
+wrong pocket falls off after it. The policy's own sampling noise differs from `lerobot-eval`'s, so its
+success rate differs by run noise.
 
 Usage:
     python examples/bag_outcomes.py CHECKPOINT [--episodes 20] [--seed 1000] [--sensors all|vision]
@@ -24,6 +27,14 @@ import numpy as np
 
 from lerobot_fuse.sim.env import FuseSimEnv
 from lerobot_fuse.sim.recorder import PolicyActor
+
+
+def target_pocket(scene) -> int:
+    """The target's place in the in-order search: 0 for the leftmost pocket (smallest x), 1 the next, ..."""
+    slots = scene.bag_slots()
+    target = np.argmin(np.linalg.norm(slots - scene.objects[scene.target_index].position[:2], axis=1))
+    order = np.argsort(slots[:, 0], kind="stable")
+    return int(np.flatnonzero(order == target)[0])
 
 
 def replay(
@@ -51,6 +62,7 @@ def replay(
     records = []
     for episode in range(episodes):
         observation, info = env.reset(seed=seed + episode)
+        pocket = target_pocket(env.scene)
         actor.reset()
         closes, was_open, steps, terminated, truncated = 0, True, 0, False, False
         while not (terminated or truncated):
@@ -64,6 +76,7 @@ def replay(
         records.append(
             {
                 "seed": seed + episode,
+                "target_pocket": pocket,
                 "success": success,
                 "wrong_lift": wrong_lift,
                 "touched_target": bool(info["touched_target"]),
@@ -77,9 +90,14 @@ def replay(
 
 
 def summarise(records: list[dict]) -> dict:
-    """Counts over the episodes, and how often a lift was of the named object."""
+    """Counts over the episodes, how often a lift was of the named object, and success by target pocket."""
     successes = sum(r["success"] for r in records)
     wrong = sum(r["wrong_lift"] for r in records)
+    pockets = [r["target_pocket"] for r in records if "target_pocket" in r]
+    by_pocket = [
+        [sum(r["success"] for r in records if r.get("target_pocket") == k), pockets.count(k)]
+        for k in range(max(pockets) + 1 if pockets else 0)
+    ]
     return {
         "episodes": len(records),
         "successes": successes,
@@ -88,6 +106,8 @@ def summarise(records: list[dict]) -> dict:
         "timed_out": sum(r["timed_out"] for r in records),
         "closes_per_episode": float(np.mean([r["closes"] for r in records])) if records else 0.0,
         "right_when_lifting": successes / (successes + wrong) if successes + wrong else None,
+        # [successes, episodes] for the target in the first, second, ... pocket of the in-order search.
+        "success_by_pocket": by_pocket,
     }
 
 

@@ -7,6 +7,7 @@ import json
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -95,6 +96,27 @@ def test_bag_outcomes_counts_how_each_episode_ends(checkpoint, tmp_path):
         assert record["success"] + record["wrong_lift"] + record["timed_out"] <= 1
     assert summary["episodes"] == 2
     assert summary["timed_out"] == sum(r["timed_out"] for r in records)
+    assert all(r["target_pocket"] in range(3) for r in records)
+    assert sum(n for _, n in summary["success_by_pocket"]) == 2
+
+
+def test_bag_outcomes_places_the_target_in_the_in_order_search():
+    from types import SimpleNamespace
+
+    target_pocket = load_example("bag_outcomes").target_pocket
+
+    def scene(xs: list[float], target: int) -> SimpleNamespace:
+        objects = [SimpleNamespace(position=np.array([x, 0.05 * i, 0.0])) for i, x in enumerate(xs)]
+        return SimpleNamespace(
+            objects=objects,
+            target_index=target,
+            bag_slots=lambda: np.array([o.position[:2] for o in objects]),
+        )
+
+    # The in-order expert squeezes the pockets left to right (by x): the target's rank in x is its place.
+    assert target_pocket(scene([0.30, 0.10, 0.20], target=0)) == 2
+    assert target_pocket(scene([0.30, 0.10, 0.20], target=1)) == 0
+    assert target_pocket(scene([0.30, 0.10, 0.20], target=2)) == 1
 
 
 def test_bag_outcomes_replans_as_often_as_asked(checkpoint, tmp_path, monkeypatch):
@@ -134,6 +156,10 @@ def test_bag_outcomes_summary_counts_lifts_of_the_named_object():
     assert (summary["successes"], summary["wrong_lifts"], summary["timed_out"]) == (1, 2, 1)
     assert summary["right_when_lifting"] == 1 / 3 and summary["closes_per_episode"] == 3.0
     assert summarise([record])["right_when_lifting"] is None
+    # Success by the target's pocket: [successes, episodes] per place in the in-order search.
+    placed = [{**r, "target_pocket": k} for r, k in zip(records, [0, 2, 0, 1], strict=True)]
+    assert summarise(placed)["success_by_pocket"] == [[1, 2], [0, 1], [0, 1]]
+    assert summarise(records)["success_by_pocket"] == []
 
 
 def test_bag_contrastive_match_takes_the_first_two_frames_of_each_contact(tmp_path):
