@@ -11,6 +11,7 @@ import time
 import warnings
 from pathlib import Path
 
+import psutil
 import pytest
 import torch
 from fuse_fixtures import BACKBONE_TYPES, SAMPLE_RATE, raw_batch
@@ -47,7 +48,11 @@ def run_process_group(command: list[str], env: dict[str, str], timeout: float) -
             output, _ = process.communicate(timeout=timeout)
         except subprocess.TimeoutExpired:
             # Taken before any signal: once a parent dies its children are re-parented and out of reach.
-            tree = _descendants(process.pid)
+            # psutil lists them by parent links, parents before their children.
+            tree = [
+                process.pid,
+                *(child.pid for child in psutil.Process(process.pid).children(recursive=True)),
+            ]
             for pid in reversed(tree):
                 with contextlib.suppress(ProcessLookupError):
                     os.kill(pid, signal.SIGABRT)
@@ -63,21 +68,6 @@ def run_process_group(command: list[str], env: dict[str, str], timeout: float) -
                 output = f"(the output pipe was still open 20 s after the kill; processes {tree})"
             return None, output
     return process.returncode, output
-
-
-def _descendants(root: int) -> list[int]:
-    """`root` and every process below it (Linux `/proc` parent links), parents before their children."""
-    children: dict[int, list[int]] = {}
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            with contextlib.suppress(OSError):
-                # The parent id is the 2nd field after the parenthesised command name, which may hold spaces.
-                stat = Path(f"/proc/{entry}/stat").read_text()
-                children.setdefault(int(stat.rsplit(")", 1)[1].split()[1]), []).append(int(entry))
-    tree = [root]
-    for pid in tree:
-        tree.extend(children.get(pid, []))
-    return tree
 
 
 def two_step_args(
