@@ -887,6 +887,76 @@ def test_bag_expert_action_feels_the_pockets_in_the_plans_order_and_recovers_fro
         bag_expert_action(env)
 
 
+def _close_positions(env, act, observation: dict) -> tuple[list[np.ndarray], dict]:
+    """Runs one episode; returns the gripper's (x, y) at every open-to-closed command, and the final info."""
+    closes, was_open, done, info = [], True, False, {}
+    while not done:
+        action = act(observation)
+        if was_open and action[6] < 0.5:
+            closes.append(np.asarray(env.unwrapped.position[:2], np.float64).copy())
+        was_open = action[6] >= 0.5
+        observation, _, terminated, truncated, info = env.step(action)
+        done = terminated or truncated
+    return closes, info
+
+
+def test_bag_layout_aim_squeezes_where_the_layout_puts_each_pocket_and_still_finds_the_target():
+    from lerobot_fuse.sim.expert import REACHED, bag_expert_action
+    from lerobot_fuse.sim.tasks import BAG_LAYOUT_TURN, BAG_SLOT_RADIUS
+
+    env = FuseSimEnv(task="bag", sensors="all", camera_height=32, camera_width=32)
+    layouts, largest_offset = set(), 0.0
+    for seed in range(10):
+        observation, _ = env.reset(seed=seed)
+        objects, layout = env.scene.bag_slots(), env.scene.bag_layout_slots()
+        layouts.add(tuple(sorted(map(tuple, np.round(layout, 6)))))
+        offsets = np.linalg.norm(objects - layout, axis=1)
+        # The hidden turn moves each object at most its chord off the layout place, inside the reach.
+        assert offsets.max() <= 2 * BAG_SLOT_RADIUS * np.sin(BAG_LAYOUT_TURN / 2) + 1e-6
+        largest_offset = max(largest_offset, float(offsets.max()))
+        plan = ScriptedExpert(seed=seed, noise=0.0, bag_search="in_order", bag_aim="layout")
+        plan.reset(env, seed=seed)
+        runs = {"plan": _close_positions(env, plan.act, observation)}
+        observation, _ = env.reset(seed=seed)
+        runs["state"] = _close_positions(env, lambda _: bag_expert_action(env, aim="layout"), observation)
+        for name, (closes, info) in runs.items():
+            assert info["is_success"], f"{name}, seed {seed}"
+            # Every squeeze is at a layout place, whatever the object's own position.
+            for xy in closes:
+                assert np.linalg.norm(layout - xy, axis=1).min() < REACHED + 1e-6, f"{name}, seed {seed}"
+    # One layout for every scene, while the objects move with each scene's turn.
+    assert len(layouts) == 1 and largest_offset > 0.005
+    with pytest.raises(ValueError, match="'bag_aim' must be one of"):
+        ScriptedExpert(bag_aim="objects")
+    with pytest.raises(ValueError, match="'aim' must be one of .* found 'objects'"):
+        bag_expert_action(env, aim="objects")
+
+
+def test_record_bag_aim_layout_writes_the_layout_experts_actions(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path / "bag"
+    args = ["sim", "record", "--task", "bag", "--episodes", "1", "--out", str(root), "--seed", "7"]
+    args += ["--bag-search", "in_order", "--bag-aim", "layout", "--camera-size", "32", "--repo-id", "t/bag"]
+    assert sim_main(args + ["--vision-only"]) == 0
+    recorded = torch.stack([frame["action"] for frame in LeRobotDataset("t/bag", root=root)]).numpy()
+    env = FuseSimEnv(task="bag", sensors="all", camera_height=32, camera_width=32)
+    actions = {}
+    for aim in ("exact", "layout"):
+        expert = ScriptedExpert(seed=7, bag_search="in_order", bag_aim=aim)
+        observation, _ = env.reset(seed=7)
+        expert.reset(env, seed=7)
+        actions[aim], done = [], False
+        while not done:
+            actions[aim].append(expert.act(observation))
+            observation, _, terminated, truncated, _ = env.step(actions[aim][-1])
+            done = terminated or truncated
+    assert np.allclose(recorded, np.stack(actions["layout"]), atol=1e-6)
+    assert len(actions["exact"]) != len(actions["layout"]) or not np.allclose(
+        np.stack(actions["exact"]), np.stack(actions["layout"]), atol=1e-3
+    )
+
+
 def test_record_bag_with_a_policy_writes_takeovers_of_the_in_order_expert(tmp_path, tabletop_fuse_checkpoint):
     import pandas as pd
 

@@ -97,6 +97,7 @@ def _record(args: argparse.Namespace) -> int:
         vcodec=args.vcodec,
         perturbation=args.perturbation,
         bag_search=args.bag_search,
+        bag_aim=args.bag_aim,
         policy=args.policy,
         expert_share=args.expert_share,
         takeover_steps=args.takeover_steps,
@@ -152,6 +153,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         default="random",
         help="bag: the expert feels the pockets in random order (default) or left to right, leaving a "
         "wrong pocket straight for the next (a one-frame policy can imitate only the latter)",
+    )
+    record.add_argument(
+        "--bag-aim",
+        choices=("exact", "layout"),
+        default="exact",
+        help="bag: the expert aims for each pocket's object (default), which the closed bag hides, or for "
+        "the pocket's place in the bag's fixed layout, which the cameras and state tell",
     )
     record.add_argument(
         "--policy",

@@ -243,7 +243,23 @@ def tabletop_expert_action(env: FuseSimEnv) -> np.ndarray:
 BAG_ABOVE_POCKET = 0.01  # metres: within this of a pocket's centre (x, y), descend into it
 
 
-def bag_expert_action(env: FuseSimEnv) -> np.ndarray:
+BAG_AIMS = ("exact", "layout")
+
+
+def bag_pocket_aims(scene: Scene, aim: str) -> np.ndarray:
+    """Where a bag expert aims for each pocket of `scene.bag_slots()`.
+
+    "exact": at the object itself, which no observation of the closed bag shows (the scene turns the
+    pockets' layout by a hidden angle), so behaviour cloning from it learns a spread of aims for one
+    observation. "layout": at the pocket's place in the bag's fixed layout (`Scene.bag_layout_slots`),
+    a function of what the policy can observe, and always within the fingers' reach of the object.
+    """
+    if aim not in BAG_AIMS:
+        raise ValueError(f"bag expert: 'aim' must be one of {BAG_AIMS}, found {aim!r}")
+    return scene.bag_slots() if aim == "exact" else scene.bag_layout_slots()
+
+
+def bag_expert_action(env: FuseSimEnv, aim: str = "exact") -> np.ndarray:
     """What the in-order bag expert does from the simulator's current state, whatever led there.
 
     The counterpart of `tabletop_expert_action` for `ScriptedExpert(bag_search="in_order")`, whose plan
@@ -257,15 +273,18 @@ def bag_expert_action(env: FuseSimEnv) -> np.ndarray:
 
     Args:
         env: A `FuseSimEnv` (wrapped or not) on a bag scene.
+        aim: Where it aims for a pocket (`bag_pocket_aims`): "exact" or "layout".
 
     Returns:
         The action, float32 (7,).
 
     Raises:
-        ValueError: The scene is not a bag scene.
+        ValueError: The scene is not a bag scene, or `aim` is unknown.
     """
     env = _unwrapped_on(env, "bag", "bag_expert_action")
     scene = env.scene
+    aims = bag_pocket_aims(scene, aim)
+    in_bag = [i for i, placed in enumerate(scene.objects) if placed.in_bag]
     position = np.asarray(env.position, np.float32)
     touching = env.held if env.held is not None else env.contact_object
     if touching == scene.target_index:
@@ -274,8 +293,8 @@ def bag_expert_action(env: FuseSimEnv) -> np.ndarray:
     else:
         pockets = [i for i, placed in enumerate(scene.objects) if placed.in_bag and i != touching]
         unfelt = [i for i in pockets if i not in env.felt] or pockets
-        following = min(unfelt, key=lambda i: float(scene.objects[i].position[0]))
-        xy = np.asarray(scene.objects[following].position[:2], np.float32)
+        following = min(unfelt, key=lambda i: float(aims[in_bag.index(i)][0]))
+        xy = aims[in_bag.index(following)]
         probe = np.array([xy[0], xy[1], BAG_PROBE_HEIGHT], np.float32)
         approach = np.array([xy[0], xy[1], BAG_APPROACH_HEIGHT], np.float32)
         if touching is not None:  # another object between the fingers: let go on the way to the next
@@ -335,17 +354,24 @@ class ScriptedExpert(PlanPolicy):
             observation of a departure equals one of an arrival and what to do next follows from the
             current frame alone: a one-frame policy can imitate it, which it cannot for "random" (the
             pockets already felt are not in the frame).
+        bag_aim: Where it aims for a pocket: "exact" (the object, the default) or "layout" (the pocket's
+            place in the bag's fixed layout, which an observation can tell; see `bag_pocket_aims`).
     """
 
     BAG_SEARCHES = ("random", "in_order")
 
-    def __init__(self, seed: int = 0, noise: float = 0.004, bag_search: str = "random") -> None:
+    def __init__(
+        self, seed: int = 0, noise: float = 0.004, bag_search: str = "random", bag_aim: str = "exact"
+    ) -> None:
         if bag_search not in self.BAG_SEARCHES:
             raise ValueError(
                 f"ScriptedExpert: 'bag_search' must be one of {self.BAG_SEARCHES}, found {bag_search!r}"
             )
+        if bag_aim not in BAG_AIMS:
+            raise ValueError(f"ScriptedExpert: 'bag_aim' must be one of {BAG_AIMS}, found {bag_aim!r}")
         super().__init__(seed, noise)
         self.bag_search = bag_search
+        self.bag_aim = bag_aim
         self._touch: TactileMaterialClassifier | None = None
         self._hearing: SoundClassifier | None = None
         self.probes = 0
@@ -383,7 +409,7 @@ class ScriptedExpert(PlanPolicy):
         if self._touch is None:
             raise RuntimeError("the bag expert finds the target by touch: the env must have sensors='all'")
         wanted = scene.objects[scene.target_index].spec.material  # what the named object feels like
-        slots = scene.bag_slots()
+        slots = bag_pocket_aims(scene, self.bag_aim)
         in_order = self.bag_search == "in_order"
         order = list(np.argsort(slots[:, 0], kind="stable") if in_order else self.rng.permutation(len(slots)))
         for position, slot in enumerate(order):

@@ -16,8 +16,10 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import functools
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,10 +43,19 @@ PERTURBED_MOVE = 0.02  # metres: only moves longer than this (transit, not the f
 STATE_EXPERTS = {"tabletop": tabletop_expert_action, "bag": bag_expert_action}
 
 
-def _takeover(env: FuseSimEnv, observation: dict, steps: int, task: str, vision_only: bool) -> list[dict]:
+def _state_expert(task: str, bag_aim: str) -> Callable[[FuseSimEnv], np.ndarray]:
+    """The state expert of `task`; the bag's aims for its pockets as `bag_aim` says."""
+    if task == "bag":
+        return functools.partial(bag_expert_action, aim=bag_aim)
+    return STATE_EXPERTS[task]
+
+
+def _takeover(
+    env: FuseSimEnv, observation: dict, steps: int, task: str, vision_only: bool, bag_aim: str = "exact"
+) -> list[dict]:
     """Frames of the state-only expert driving a copy of `env` from its current state."""
     twin = copy.deepcopy(env)
-    expert_action = STATE_EXPERTS[twin.scene.task]
+    expert_action = _state_expert(twin.scene.task, bag_aim)
     frames = []
     for _ in range(steps):
         action = expert_action(twin)
@@ -215,6 +226,7 @@ def record_dataset(
     layout: str = "sensor_files",
     perturbation: float = 0.0,
     bag_search: str = "random",
+    bag_aim: str = "exact",
     policy: str | Path | None = None,
     expert_share: float = 0.0,
     takeover_steps: int = 0,
@@ -241,6 +253,9 @@ def record_dataset(
             policy that drifts needs (DART, Laskey et al. 2017); 0 records the plain expert.
         bag_search: The expert's search of the bag's pockets, "random" or "in_order" (see
             `ScriptedExpert`).
+        bag_aim: Where the bag's expert aims for a pocket, "exact" (the object, hidden by the bag) or
+            "layout" (its place in the bag's fixed layout, which the observations tell; see
+            `bag_pocket_aims`), in demonstrations and in DAgger labels alike.
         policy: A policy checkpoint (``.../pretrained_model``) that *acts* while the expert only labels:
             every frame records what the expert would do from the state the policy reached
             (`tabletop_expert_action`, `bag_expert_action`), so the data show the way back from a
@@ -299,7 +314,8 @@ def record_dataset(
     # The expert may need touch and sound (the bag, the two-stage buttons) even when the data set
     # leaves them out, so the simulator always renders every sensor.
     env = FuseSimEnv(task=task, sensors="all", **env_kwargs)
-    expert = ScriptedExpert(seed=seed, bag_search=bag_search)
+    expert = ScriptedExpert(seed=seed, bag_search=bag_search, bag_aim=bag_aim)
+    state_expert = _state_expert(task, bag_aim) if task in STATE_EXPERTS else None
     actor = None if policy is None else PolicyActor(policy, task, n_action_steps)
     keep_failures = keep_failures or actor is not None
     features = dataset_features(env, vision_only)
@@ -350,9 +366,9 @@ def record_dataset(
                 if actor is None:
                     action = executed = expert.act(observation)
                 else:
-                    action = STATE_EXPERTS[task](env)
+                    action = state_expert(env)
                     if takeover_steps and step % actor.replan_every == 0:
-                        takeover = _takeover(env, observation, takeover_steps, simple, vision_only)
+                        takeover = _takeover(env, observation, takeover_steps, simple, vision_only, bag_aim)
                         if len(takeover) >= MIN_TAKEOVER_FRAMES:
                             takeovers.append(takeover)
                     policy_action = actor.act(observation, env.scene.instruction)

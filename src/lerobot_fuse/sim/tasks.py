@@ -36,6 +36,8 @@ BAG_CENTER = np.array([0.0, 0.04], np.float32)
 BAG_RADIUS = 0.1
 BAG_RIM_HEIGHT = 0.09
 BAG_SLOT_RADIUS = 0.05
+BAG_SLOT_ANGLES = np.deg2rad([90.0, 210.0, 330.0])  # the pockets' layout around the bag's centre
+BAG_LAYOUT_TURN = 0.3  # radians: each scene turns the layout by up to this, hidden by the closed bag
 
 
 @dataclass
@@ -102,6 +104,23 @@ class Scene:
     def bag_slots(self) -> np.ndarray:
         """Centres (k x 2) of the bag's pockets, the places a camera-only policy can try."""
         return np.array([o.position[:2] for o in self.objects if o.in_bag], np.float32)
+
+    def bag_layout_slots(self) -> np.ndarray:
+        """Where the bag's fixed layout puts each pocket of `bag_slots`, before the scene's hidden turn.
+
+        The closed bag shows neither its contents nor how far the scene turned the layout (up to
+        `BAG_LAYOUT_TURN`), so these are the only pocket positions an observation can tell; each is within
+        `BAG_SLOT_RADIUS * BAG_LAYOUT_TURN` (1.5 cm) of its object, inside the fingers' reach.
+        """
+        return np.array([bag_layout_position(xy) for xy in self.bag_slots()], np.float32).reshape(-1, 2)
+
+
+def bag_layout_position(xy: np.ndarray) -> np.ndarray:
+    """The layout position (un-turned) of the bag pocket at `xy`: the nearest of `BAG_SLOT_ANGLES`."""
+    angle = np.arctan2(xy[1] - BAG_CENTER[1], xy[0] - BAG_CENTER[0])
+    gaps = np.abs(np.angle(np.exp(1j * (BAG_SLOT_ANGLES - angle))))
+    nearest = BAG_SLOT_ANGLES[int(np.argmin(gaps))]
+    return (BAG_CENTER + BAG_SLOT_RADIUS * np.array([np.cos(nearest), np.sin(nearest)])).astype(np.float32)
 
 
 def _place(rng: np.random.Generator, specs: list[ObjectSpec], low: np.ndarray, high: np.ndarray) -> list:
@@ -175,7 +194,7 @@ def sample_tabletop(
                 break
         order = rng.permutation(len(chosen))
         specs = [chosen[i] for i in order]
-        angles = np.deg2rad(90.0 + 120.0 * np.arange(len(specs))) + rng.uniform(-0.3, 0.3)
+        angles = BAG_SLOT_ANGLES[: len(specs)] + rng.uniform(-BAG_LAYOUT_TURN, BAG_LAYOUT_TURN)
         objects = [
             PlacedObject(
                 spec,
