@@ -8,8 +8,9 @@ ends there), touched the target, ran out of time, and how often the gripper clos
 fingers feel; near 1, the policy lifts only the named object. "Success by pocket" splits the episodes by
 the target's place in the in-order search (0: the leftmost pocket, which the in-order expert squeezes
 first): a policy that lifts whatever it touches first succeeds only at 0, one that cannot move on after a
-wrong pocket falls off after it. The policy's own sampling noise differs from `lerobot-eval`'s, so its
-success rate differs by run noise.
+wrong pocket falls off after it. "Empty closes" are closes that felt nothing until the gripper opened again:
+the fingers shut beside a pocket, not on it, so they count misses of aim rather than of choice. The
+policy's own sampling noise differs from `lerobot-eval`'s, so its success rate differs by run noise.
 
 Usage:
     python examples/bag_outcomes.py CHECKPOINT [--episodes 20] [--seed 1000] [--sensors all|vision]
@@ -37,6 +38,31 @@ def target_pocket(scene) -> int:
     return int(np.flatnonzero(order == target)[0])
 
 
+def count_closes(opened: list[bool], touching: list[bool]) -> tuple[int, int]:
+    """Closes commanded, and how many of them felt nothing before the gripper was commanded open again.
+
+    Args:
+        opened: Per step, whether the policy commanded the gripper open.
+        touching: Per step, whether an object was between the fingers after that step.
+
+    Returns:
+        (closes, empty closes); a close still held when the episode ends counts as well.
+    """
+    closes = empty = 0
+    was_open, felt = True, False
+    for is_open, touch in zip(opened, touching, strict=True):
+        if was_open and not is_open:
+            closes, felt = closes + 1, False
+        if not is_open:
+            felt = felt or touch
+        elif not was_open and not felt:
+            empty += 1
+        was_open = is_open
+    if not was_open and not felt:
+        empty += 1
+    return closes, empty
+
+
 def replay(
     checkpoint: str,
     episodes: int,
@@ -47,7 +73,7 @@ def replay(
     privileged_identity: bool = False,
     n_action_steps: int | None = None,
 ) -> list[dict]:
-    """One record per episode: success, wrong object lifted, target touched, timed out, gripper closes.
+    """One record per episode: success, wrong object lifted, target touched, timed out, closes (and empty ones).
 
     `privileged_match` gives the policy the simulator's probe (for a policy trained on data recorded
     with `sim record --privileged-match`); `privileged_identity` the target's one-hot (`--privileged-identity`).
@@ -64,14 +90,13 @@ def replay(
         observation, info = env.reset(seed=seed + episode)
         pocket = target_pocket(env.scene)
         actor.reset()
-        closes, was_open, steps, terminated, truncated = 0, True, 0, False, False
+        opened, touching, terminated, truncated = [], [], False, False
         while not (terminated or truncated):
             action = actor.act(observation, env.scene.instruction)
-            is_open = bool(action[6] >= 0.5)
-            closes += int(was_open and not is_open)
-            was_open = is_open
+            opened.append(bool(action[6] >= 0.5))
             observation, _, terminated, truncated, info = env.step(action)
-            steps += 1
+            touching.append(env.contact_object is not None or env.held is not None)
+        closes, empty_closes = count_closes(opened, touching)
         success, wrong_lift = bool(info["is_success"]), bool(info["is_wrong_target"])
         records.append(
             {
@@ -83,7 +108,8 @@ def replay(
                 # An outcome decided near the limit is followed by the time limit: it is not a timeout.
                 "timed_out": bool(truncated) and not (success or wrong_lift),
                 "closes": closes,
-                "steps": steps,
+                "empty_closes": empty_closes,
+                "steps": len(opened),
             }
         )
     return records
@@ -105,6 +131,12 @@ def summarise(records: list[dict]) -> dict:
         "touched_target": sum(r["touched_target"] for r in records),
         "timed_out": sum(r["timed_out"] for r in records),
         "closes_per_episode": float(np.mean([r["closes"] for r in records])) if records else 0.0,
+        # Of all closes, the share that felt nothing (aim missed the pocket); None without closes.
+        "empty_close_share": (
+            sum(r.get("empty_closes", 0) for r in records) / sum(r["closes"] for r in records)
+            if sum(r["closes"] for r in records)
+            else None
+        ),
         "right_when_lifting": successes / (successes + wrong) if successes + wrong else None,
         # [successes, episodes] for the target in the first, second, ... pocket of the in-order search.
         "success_by_pocket": by_pocket,

@@ -143,6 +143,24 @@ def test_bag_outcomes_replans_as_often_as_asked(checkpoint, tmp_path, monkeypatc
         example.replay(str(checkpoint), 1, 1000, episode_length=4, n_action_steps=chunk_size + 1)
 
 
+def test_bag_outcomes_counts_closes_that_felt_nothing():
+    count_closes = load_example("bag_outcomes").count_closes
+    # Open, close on nothing, open, close and feel an object one step later, open, close to the end empty.
+    opened = [True, False, False, True, False, False, True, False]
+    touching = [False, False, False, False, False, True, False, False]
+    assert count_closes(opened, touching) == (3, 2)
+    # A close that holds an object to the end is not empty; no close, nothing counted.
+    assert count_closes([True, False, False], [False, True, True]) == (1, 0)
+    assert count_closes([True, True], [True, False]) == (0, 0)
+    summarise = load_example("bag_outcomes").summarise
+    record = {"success": False, "wrong_lift": False, "touched_target": False, "timed_out": True}
+    summary = summarise(
+        [{**record, "closes": 3, "empty_closes": 2}, {**record, "closes": 1, "empty_closes": 0}]
+    )
+    assert summary["empty_close_share"] == 0.5
+    assert summarise([{**record, "closes": 0, "empty_closes": 0}])["empty_close_share"] is None
+
+
 def test_bag_outcomes_summary_counts_lifts_of_the_named_object():
     summarise = load_example("bag_outcomes").summarise
     record = {"success": False, "wrong_lift": False, "touched_target": False, "timed_out": True, "closes": 3}
