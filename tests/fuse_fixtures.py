@@ -12,7 +12,7 @@ from lerobot_fuse.backbones.tiny_backbone import CPU_FUSE_OVERRIDES
 from lerobot_fuse.language import InstructionEntry, LanguageTable, button_commands, template_commands
 
 # Every registered backbone; tests parameterised over `backbone_type` run once per entry.
-BACKBONE_TYPES = ("smolvla", "pi0", "pi05")
+BACKBONE_TYPES = ("smolvla", "pi0", "pi05", "multi_task_dit")
 CAMERA = "observation.images.primary"
 TACTILE = ("observation.tactile.left", "observation.tactile.right")
 WAVEFORM = "observation.audio.waveform"

@@ -20,3 +20,7 @@ generative_width: 32
 generative_heads: 2
 generative_layers: 1
 max_description_length: 24
+# The multi_task_dit backbone's fusion transformer (ignored by the other backbones).
+fusion_width: 32
+fusion_layers: 2
+fusion_heads: 2

@@ -33,7 +33,8 @@ class BackboneSpec:
         name: The ``backbone_type`` value.
         adapter: ``module:Class`` of its `Backbone` adapter.
         policy_type: LeRobot policy type of its checkpoints (``config.json``'s ``type``).
-        default_path: Hub id of the published checkpoint (FuSe's default ``backbone_path``).
+        default_path: Hub id of the published checkpoint (FuSe's default ``backbone_path``); None where
+            there is none (multi_task_dit: ``backbone_path`` must then be given).
         normalization_mapping: Normalisation of state and action that the backbone was trained with.
         tokenizer_max_length: Token budget of the action instruction (pi05 also writes the state there).
     """
@@ -41,7 +42,7 @@ class BackboneSpec:
     name: str
     adapter: str
     policy_type: str
-    default_path: str
+    default_path: str | None
     normalization_mapping: dict[str, NormalizationMode] = field(hash=False)
     tokenizer_max_length: int = 48
 
@@ -74,6 +75,21 @@ BACKBONES: dict[str, BackboneSpec] = {
             default_path="lerobot/pi05_base",
             normalization_mapping=_modes(NormalizationMode.QUANTILES, NormalizationMode.QUANTILES),
             tokenizer_max_length=200,
+        ),
+        # LeRobot's own normalisation of this policy (cameras by the data set's mean/std, state and
+        # action to [-1, 1]); its CLIP tokenizer step pads to 77 tokens. LeRobot publishes no base
+        # checkpoint of it.
+        BackboneSpec(
+            name="multi_task_dit",
+            adapter="lerobot_fuse.backbones.multi_task_dit:MultiTaskDiTBackbone",
+            policy_type="multi_task_dit",
+            default_path=None,
+            normalization_mapping={
+                "VISUAL": NormalizationMode.MEAN_STD,
+                "STATE": NormalizationMode.MIN_MAX,
+                "ACTION": NormalizationMode.MIN_MAX,
+            },
+            tokenizer_max_length=77,
         ),
     )
 }

@@ -2,7 +2,9 @@
 
 ``--backbone smolvla`` (the default, described below), ``pi0`` or ``pi05`` (a PI0/PI05 checkpoint written by
 `save_pretrained` of LeRobot's policy class, with a byte-level BPE tokenizer in ``tokenizer/``; see
-`lerobot_fuse.backbones.paligemma` for the sizes LeRobot's configs cannot name).
+`lerobot_fuse.backbones.paligemma` for the sizes LeRobot's configs cannot name), or ``multi_task_dit`` (a
+`MultiTaskDiTPolicy` checkpoint with a tiny CLIP and its tokenizer in ``clip/``; ``--size tiny`` only, see
+`lerobot_fuse.backbones.multi_task_dit.make_tiny_multi_task_dit`).
 
 The directory holds a LeRobot SmolVLA policy checkpoint (``config.json``, ``model.safetensors``) and, in
 ``vlm/``, the SmolVLM it points at (config, a byte-level BPE tokenizer trained here with `tokenizers`, the
@@ -27,11 +29,13 @@ from lerobot_fuse.resources import cpu_preset
 
 VLM_SUBDIR = "vlm"
 GROUNDING_RESULT = "grounding.json"  # what `--grounding-steps` measured, beside the checkpoint
-PALIGEMMA_BUILDERS = {
+# Builders of the backbones other than SmolVLA: (out_dir, size, seed, cameras, state_dim) -> directory.
+BACKBONE_BUILDERS = {
     "pi0": "lerobot_fuse.backbones.pi0:make_tiny_pi0",
     "pi05": "lerobot_fuse.backbones.pi05:make_tiny_pi05",
+    "multi_task_dit": "lerobot_fuse.backbones.multi_task_dit:make_tiny_multi_task_dit",
 }
-BACKBONE_CHOICES = ["smolvla", *PALIGEMMA_BUILDERS]
+BACKBONE_CHOICES = ["smolvla", *BACKBONE_BUILDERS]
 
 # FuSe settings that pair with the tiny backbone: small tactile/audio encoders and heads, so a training
 # step takes a fraction of a second on a CPU (the paper's ViT-S/16 and ResNet-26 dominate otherwise).
@@ -257,8 +261,8 @@ def make_tiny_backbone(
         state_dim: Size of its ``observation.state``. With the cameras, these make the checkpoint a
             complete LeRobot policy for a data set of that shape: `lerobot-train --policy.path=DIR`
             finetunes it (its processors are saved too; the data set's statistics replace theirs).
-        backbone: "smolvla", or "pi0"/"pi05" (sizes "tiny" and "base"; see
-            `lerobot_fuse.backbones.paligemma.write_tiny_checkpoint`).
+        backbone: "smolvla", "pi0"/"pi05" (sizes "tiny" and "base"; see
+            `lerobot_fuse.backbones.paligemma.write_tiny_checkpoint`) or "multi_task_dit" (size "tiny").
 
     Returns:
         The checkpoint directory, usable as FuSe's `backbone_path` or SmolVLA's `pretrained_path`.
@@ -269,8 +273,8 @@ def make_tiny_backbone(
     from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
     from lerobot.policies.smolvla.processor_smolvla import make_smolvla_pre_post_processors
 
-    if backbone in PALIGEMMA_BUILDERS:
-        module, name = PALIGEMMA_BUILDERS[backbone].split(":")
+    if backbone in BACKBONE_BUILDERS:
+        module, name = BACKBONE_BUILDERS[backbone].split(":")
         build = getattr(importlib.import_module(module), name)
         directory = build(out_dir, size, seed, tuple(cameras), state_dim)
         logging.info("Wrote a %s %s backbone to %s", size, backbone, directory)
@@ -314,7 +318,8 @@ def make_tiny_backbone(
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "make-tiny-backbone",
-        help="write a random SmolVLA, pi0 or pi05 checkpoint (tiny or published-size) offline",
+        help="write a random SmolVLA, pi0, pi05 (tiny or published-size) or Multi-Task DiT (tiny) checkpoint "
+        "offline",
     )
     parser.add_argument("out_dir", type=Path)
     parser.add_argument("--backbone", choices=BACKBONE_CHOICES, default="smolvla")

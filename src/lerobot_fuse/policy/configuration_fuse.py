@@ -41,11 +41,17 @@ class FuseConfig(PreTrainedConfig):
 
     Backbone:
         backbone_type: Which backbone adapter wraps the pretrained policy (``smolvla``, ``pi0``,
-            ``pi05``: the registry `lerobot_fuse.backbones.BACKBONES`).
+            ``pi05``, ``multi_task_dit``: the registry `lerobot_fuse.backbones.BACKBONES`).
         backbone_path: Hub id or local directory of the pretrained backbone checkpoint (None: the
             backbone's published one, ``lerobot/smolvla_base``, ``lerobot/pi0_base``, ``lerobot/pi05_base``;
-            or a directory written by ``lerobot-fuse make-tiny-backbone``). Its config always comes from
-            here; a relative ``vlm_model_name`` (SmolVLA) in it is resolved against it.
+            ``multi_task_dit`` has none and needs this; or a directory written by ``lerobot-fuse
+            make-tiny-backbone``). Its config always comes from here; a relative ``vlm_model_name``
+            (SmolVLA) or CLIP folder (multi_task_dit) in it is resolved against it.
+        fusion_width: multi_task_dit only: width of the fusion transformer that plays the VLM trunk's
+            role over the CLIP camera and text tokens, the state and the new sensors (and of those tokens).
+        fusion_layers: multi_task_dit only: its layers.
+        fusion_heads: multi_task_dit only: its attention heads (also those of the pooling into the DiT's
+            conditioning).
         load_backbone_weights: Load the backbone's weights from ``backbone_path`` (False: random init,
             the "FuSe from scratch" condition). Checkpoints of this policy carry all weights and never
             reload the backbone.
@@ -159,6 +165,9 @@ class FuseConfig(PreTrainedConfig):
     n_action_steps: int = 4
     num_denoising_steps: int = 10
     tokenizer_max_length: int | None = None
+    fusion_width: int = 256
+    fusion_layers: int = 2
+    fusion_heads: int = 4
 
     tactile_keys: list[str] = field(default_factory=lambda: list(TACTILE_KEYS))
     tactile_background_keys: list[str] | None = None
@@ -222,6 +231,12 @@ class FuseConfig(PreTrainedConfig):
 
         spec = backbone_spec(self.backbone_type)
         if self.backbone_path is None:
+            if spec.default_path is None:
+                raise ValueError(
+                    f"backbone_path: backbone_type '{self.backbone_type}' has no published base checkpoint; "
+                    "give a LeRobot-format checkpoint directory (--policy.backbone_path=DIR, e.g. one written "
+                    f"by `lerobot-fuse make-tiny-backbone DIR --backbone {self.backbone_type}`)"
+                )
             self.backbone_path = spec.default_path
         if self.normalization_mapping is None:
             self.normalization_mapping = dict(spec.normalization_mapping)
