@@ -16,7 +16,7 @@ from lerobot_fuse.backbones import BACKBONES, backbone_spec
 def test_registry_lists_every_backbone_with_its_defaults():
     assert set(BACKBONES) == set(BACKBONE_TYPES)
     assert backbone_spec("pi05").normalization_mapping["STATE"].value == "QUANTILES"
-    with pytest.raises(ValueError, match=r"backbone_type: expected one of \['pi0', 'pi05', 'smolvla'\]"):
+    with pytest.raises(ValueError, match=r"backbone_type: expected one of \['multi_task_dit', 'pi0', 'pi05', 'smolvla'\]"):
         backbone_spec("octo")
 
 
@@ -51,7 +51,9 @@ def _bare_loss(bare, backbone_type: str, batch: dict, noise, time):
     return losses[:, :, : batch[ACTION].shape[-1]].mean()
 
 
-@pytest.mark.parametrize("backbone_type", BACKBONE_TYPES)
+# multi_task_dit's bare policy draws its own noise and time (no flow-matching core to hand them to): its
+# equivalence test, under a shared seed, is in test_backbone_multi_task_dit.py.
+@pytest.mark.parametrize("backbone_type", [b for b in BACKBONE_TYPES if b != "multi_task_dit"])
 def test_fuse_without_new_sensors_is_the_bare_backbone(backbone_type, make_policy, tiny_backbones):
     policy, pre, _ = make_policy(
         beta=0.0, lambda_=0.0, optional_sensors=["tactile", "audio"], sample_instructions=False
