@@ -110,6 +110,8 @@ def _loss_and_grads(policy, batch, layout: str, combinations: int, seed: int):
     policy.config.generative_combinations_per_step = combinations
     policy.model._rng = random.Random(seed)
     policy.zero_grad()
+    # Same dropout draws in every layout (multi_task_dit's DiT keeps LeRobot's dropout of 0.1).
+    torch.manual_seed(seed)
     size = batch["action"].shape[0]
     generator = torch.Generator().manual_seed(7)
     noise = torch.randn(size, policy.config.chunk_size, 7, generator=generator)
