@@ -16,7 +16,9 @@ from lerobot_fuse.backbones import BACKBONES, backbone_spec
 def test_registry_lists_every_backbone_with_its_defaults():
     assert set(BACKBONES) == set(BACKBONE_TYPES)
     assert backbone_spec("pi05").normalization_mapping["STATE"].value == "QUANTILES"
-    with pytest.raises(ValueError, match=r"backbone_type: expected one of \['multi_task_dit', 'pi0', 'pi05', 'smolvla'\]"):
+    with pytest.raises(
+        ValueError, match=r"backbone_type: expected one of \['multi_task_dit', 'pi0', 'pi05', 'smolvla'\]"
+    ):
         backbone_spec("octo")
 
 

@@ -251,15 +251,18 @@ class MultiTaskDiTBackbone(Backbone):
             image = batch[key]
             frames.append(image[:, -1] if image.ndim == 5 else image)
         images = torch.stack(frames, dim=1)
+        preprocess = encoder._apply_preprocessing  # noqa: SLF001  LeRobot's resize and crop
         if encoder.vision_encoders is not None:  # one CLIP per camera, each its own crop
             features = [
-                encoder.vision_encoders[i](encoder._apply_preprocessing(images[:, i])).flatten(1)  # noqa: SLF001
+                encoder.vision_encoders[i](preprocess(images[:, i])).flatten(1)
                 for i in range(images.shape[1])
             ]
             return torch.stack(features, dim=1)
         # One call over every camera, as LeRobot batches them (one random crop for the whole call).
-        flat = encoder._apply_preprocessing(einops.rearrange(images, "b n c h w -> (b n) c h w"))  # noqa: SLF001
-        return einops.rearrange(encoder.vision_encoder(flat).flatten(1), "(b n) f -> b n f", n=images.shape[1])
+        flat = preprocess(einops.rearrange(images, "b n c h w -> (b n) c h w"))
+        return einops.rearrange(
+            encoder.vision_encoder(flat).flatten(1), "(b n) f -> b n f", n=images.shape[1]
+        )
 
     def embed_observation(self, batch: dict[str, Tensor]) -> Observation:
         if OBS_STATE not in batch:
@@ -290,8 +293,9 @@ class MultiTaskDiTBackbone(Backbone):
     def text_features(self, tokens: Tensor) -> Tensor:
         # CLIP's text transformer is causal, so with right padding a valid token's output does not
         # depend on the padding after it; the contrastive head masks the padding itself.
+        clip_text = self.dit.observation_encoder.text_encoder.text_encoder
         with torch.no_grad():  # frozen, as LeRobot keeps it
-            hidden = self.dit.observation_encoder.text_encoder.text_encoder(input_ids=tokens).last_hidden_state
+            hidden = clip_text(input_ids=tokens).last_hidden_state
         return self.text_projection(hidden)
 
     # --- trunk and actions ---------------------------------------------------------------------------
@@ -340,7 +344,8 @@ class MultiTaskDiTBackbone(Backbone):
             noisy = scheduler.add_noise(actions, noise, time)
             target = noise if scheduler.config.prediction_type == "epsilon" else actions
         else:
-            time = objective._sample_timesteps(actions.shape[0], actions.device) if time is None else time  # noqa: SLF001
+            if time is None:
+                time = objective._sample_timesteps(actions.shape[0], actions.device)  # noqa: SLF001
             t = time.view(-1, 1, 1)
             sigma_min = self.dit_config.sigma_min
             noisy = t * actions + (1 - (1 - sigma_min) * t) * noise
@@ -420,7 +425,9 @@ def make_tiny_multi_task_dit(
     tokenizer.model_max_length = 77
     tokenizer.save_pretrained(clip_dir)
     ids = dict(
-        bos_token_id=tokenizer.bos_token_id, eos_token_id=tokenizer.eos_token_id, pad_token_id=tokenizer.pad_token_id
+        bos_token_id=tokenizer.bos_token_id,
+        eos_token_id=tokenizer.eos_token_id,
+        pad_token_id=tokenizer.pad_token_id,
     )
     small = dict(hidden_size=32, intermediate_size=64, num_hidden_layers=2, num_attention_heads=2)
     clip = CLIPConfig(

@@ -66,9 +66,11 @@ class FuseConfig(PreTrainedConfig):
             are always the current frame (`lerobot_fuse.history`). 1 (the default) is the backbone's own
             one-frame policy.
         tokenizer_max_length: Token budget of the action instruction (None: the backbone's, 48 for
-            SmolVLA and pi0, 200 for pi05 whose prompt also holds the discretised state).
+            SmolVLA and pi0, 200 for pi05 whose prompt also holds the discretised state, 77 for
+            multi_task_dit's CLIP).
         normalization_mapping: Normalisation per feature type (None: the backbone's; state and action
-            mean/std for SmolVLA and pi0, quantiles for pi05).
+            mean/std for SmolVLA and pi0, quantiles for pi05; for multi_task_dit, as LeRobot's policy:
+            cameras mean/std, state and action min/max).
 
     Sensors:
         tactile_keys: Keys of the tactile images; one shared encoder sees all of them.
