@@ -36,14 +36,19 @@ LEROBOT_TRAIN = str(Path(sys.executable).with_name("lerobot-train"))
 SIM = dict(camera_height=32, camera_width=32, tactile_height=16, tactile_width=16)
 
 
+# The DiT's objectives: diffusion with DDIM (the tiny checkpoint's default) or DDPM (LeRobot's), flow matching.
+VARIANTS = {
+    "DDIM": dict(objective="diffusion", noise_scheduler="DDIM"),
+    "DDPM": dict(objective="diffusion", noise_scheduler="DDPM"),
+    "flow_matching": dict(objective="flow_matching"),
+}
+
+
 @pytest.fixture(scope="module")
 def checkpoints(tmp_path_factory) -> dict[str, Path]:
-    """A tiny checkpoint per objective (LeRobot's default diffusion, and flow matching)."""
+    """A tiny checkpoint per objective variant."""
     base = tmp_path_factory.mktemp("multi_task_dit")
-    return {
-        objective: make_tiny_multi_task_dit(base / objective, objective=objective)
-        for objective in ("diffusion", "flow_matching")
-    }
+    return {name: make_tiny_multi_task_dit(base / name, **options) for name, options in VARIANTS.items()}
 
 
 def _fuse(directory: Path, seed: int = 0, **overrides) -> tuple[FusePolicy, object]:
@@ -97,24 +102,24 @@ def test_make_tiny_backbone_writes_a_checkpoint_lerobot_loads(tmp_path):
 
 def test_backbone_path_is_required_and_one_observation_step(checkpoints, tmp_path):
     with pytest.raises(ValueError, match="backbone_path: backbone_type 'multi_task_dit' has no published"):
-        tiny_config(checkpoints["diffusion"], backbone_type="multi_task_dit", backbone_path=None)
-    config = tiny_config(checkpoints["diffusion"], backbone_type="multi_task_dit")
+        tiny_config(checkpoints["DDIM"], backbone_type="multi_task_dit", backbone_path=None)
+    config = tiny_config(checkpoints["DDIM"], backbone_type="multi_task_dit")
     assert config.normalization_mapping["STATE"].value == "MIN_MAX"
     assert config.normalization_mapping["VISUAL"].value == "MEAN_STD"
     assert config.tokenizer_max_length == 77
     two_steps = tmp_path / "two_steps"
     two_steps.mkdir()
-    values = json.loads((checkpoints["diffusion"] / "config.json").read_text())
+    values = json.loads((checkpoints["DDIM"] / "config.json").read_text())
     (two_steps / "config.json").write_text(json.dumps({**values, "n_obs_steps": 2}))
     with pytest.raises(ValueError, match="n_obs_steps=1.*found n_obs_steps=2"):
         FusePolicy(tiny_config(two_steps, backbone_type="multi_task_dit"))
 
 
 def test_backbone_weights_load_with_zero_columns_for_the_fusion_vector(checkpoints):
-    policy, _ = _fuse(checkpoints["diffusion"])
+    policy, _ = _fuse(checkpoints["DDIM"])
     report = policy.backbone_load_report
     assert report["missing"] == report["unexpected"] == report["mismatched"] == []
-    saved = load_file(checkpoints["diffusion"] / "model.safetensors")
+    saved = load_file(checkpoints["DDIM"] / "model.safetensors")
     width = policy.config.fusion_width
     dit = policy.model.backbone.dit
     for index in range(len(dit.noise_predictor.transformer_blocks)):
@@ -126,9 +131,9 @@ def test_backbone_weights_load_with_zero_columns_for_the_fusion_vector(checkpoin
     assert f"dit.{ADALN_WEIGHT.format(0)}" in report["loaded"]
 
 
-@pytest.mark.parametrize("objective", ["diffusion", "flow_matching"])
-def test_fuse_without_new_sensors_is_the_bare_multi_task_dit(objective, checkpoints):
-    directory = checkpoints[objective]
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_fuse_without_new_sensors_is_the_bare_multi_task_dit(variant, checkpoints):
+    directory = checkpoints[variant]
     policy, pre = _fuse(
         directory, beta=0.0, lambda_=0.0, optional_sensors=["tactile", "audio"], sample_instructions=False
     )
@@ -143,7 +148,7 @@ def test_fuse_without_new_sensors_is_the_bare_multi_task_dit(objective, checkpoi
         # The same draws given explicitly (noise, then time, as LeRobot's `compute_loss` draws them).
         torch.manual_seed(3)
         noise = torch.randn(3, 4, 7)
-        if objective == "diffusion":
+        if variant != "flow_matching":
             time = torch.randint(0, 100, (3,))
         else:
             time = policy.model.backbone.dit.objective._sample_timesteps(3, "cpu")
@@ -173,8 +178,9 @@ def test_fuse_without_new_sensors_is_the_bare_multi_task_dit(objective, checkpoi
     assert not torch.allclose(policy.predict_action_chunk(observation), fuse_actions, atol=1e-4)
 
 
-def test_given_noise_samples_as_lerobots_own_loop(checkpoints):
-    policy, pre = _fuse(checkpoints["flow_matching"], optional_sensors=["tactile", "audio"])
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_given_noise_samples_as_lerobots_own_loop(variant, checkpoints):
+    policy, pre = _fuse(checkpoints[variant], optional_sensors=["tactile", "audio"])
     policy.eval()
     observation = pre(_without_new_sensors({k: v for k, v in raw_batch(2).items() if k != ACTION}))
     torch.manual_seed(4)
@@ -182,10 +188,13 @@ def test_given_noise_samples_as_lerobots_own_loop(checkpoints):
     torch.manual_seed(4)
     noise = torch.randn(2, 4, 7)  # what LeRobot's `conditional_sample` draws first
     assert torch.equal(policy.predict_action_chunk(observation, noise=noise), drawn)
+    # Given noise fixes the actions, except with DDPM, whose steps draw noise of their own.
+    again = policy.predict_action_chunk(observation, noise=noise)
+    assert torch.equal(again, drawn) is (variant != "DDPM")
 
 
 def test_save_and_load_are_bit_exact(checkpoints, tmp_path):
-    policy, pre = _fuse(checkpoints["diffusion"], optional_sensors=["audio"])
+    policy, pre = _fuse(checkpoints["DDIM"], optional_sensors=["audio"])
     batch = pre(raw_batch(2))
     # One training step so that nothing is at its initial value (the fusion columns included).
     optimizer = torch.optim.SGD(policy.parameters(), lr=0.1)
@@ -205,13 +214,13 @@ def test_save_and_load_are_bit_exact(checkpoints, tmp_path):
     policy.eval()
     actions = []
     for model in (policy, loaded):
-        torch.manual_seed(9)  # DDPM also draws noise at every step
+        torch.manual_seed(9)
         actions.append(model.predict_action_chunk(observation))
     assert torch.equal(*actions)
 
 
 def test_a_missing_sensor_or_camera_is_named(checkpoints):
-    policy, pre = _fuse(checkpoints["diffusion"])
+    policy, pre = _fuse(checkpoints["DDIM"])
     batch = pre(raw_batch(2))
     without_touch = {k: v for k, v in batch.items() if k != TACTILE[0]}
     with pytest.raises(KeyError, match=rf"batch lacks '{TACTILE[0]}' \(a required tactile image"):
@@ -264,7 +273,7 @@ def test_lerobot_train_on_a_recorded_sim_data_set_then_act(tmp_path):
     action = actor.act(observation, env.task)
     assert action.shape == (7,) and np.isfinite(action).all()
     assert len(actor.policy._action_queue) == actor.policy.config.n_action_steps - 1
-    # DDPM clips its sample to [-1, 1], which the min/max normalisation maps to the recorded range.
+    # The DDIM scheduler clips its sample to [-1, 1], which the min/max normalisation maps to the data range.
     stats = json.loads((data / "meta" / "stats.json").read_text())["action"]
     low, high = np.array(stats["min"]), np.array(stats["max"])
     assert np.all(action >= low - 1e-4) and np.all(action <= high + 1e-4)

@@ -356,7 +356,11 @@ class MultiTaskDiTBackbone(Backbone):
     def sample_actions(
         self, prefix: list[TokenGroup], observation: Observation, noise: Tensor | None = None
     ) -> Tensor:
-        """LeRobot's `conditional_sample` on the grown conditioning vector (its loops when noise is given)."""
+        """LeRobot's `conditional_sample` on the grown conditioning vector (its loops when noise is given).
+
+        With DDPM the scheduler also draws fresh noise at every step (from torch's global generator), so
+        given noise alone does not fix the actions; with DDIM and flow matching it does.
+        """
         conditioning = self.conditioning(prefix, observation)
         objective, model = self.dit.objective, self.dit.noise_predictor
         if noise is None:
@@ -386,6 +390,7 @@ def make_tiny_multi_task_dit(
     cameras: tuple[str, ...] = ("primary",),
     state_dim: int = 8,
     objective: str = "diffusion",
+    noise_scheduler: str = "DDIM",
 ) -> Path:
     """Writes a random `MultiTaskDiTPolicy` checkpoint (`save_pretrained`) and the tiny CLIP it points at.
 
@@ -402,7 +407,10 @@ def make_tiny_multi_task_dit(
         seed: Seed of the random initialisation.
         cameras: Camera names of the input features (``observation.images.<name>``).
         state_dim: Size of ``observation.state``.
-        objective: "diffusion" (LeRobot's default, DDPM) or "flow_matching".
+        objective: "diffusion" (LeRobot's default) or "flow_matching".
+        noise_scheduler: The diffusion scheduler, "DDIM" or "DDPM" (LeRobot's default). DDIM is the
+            default here because its sampling is a function of the initial noise, as FuSe's tests assume
+            of every backbone; DDPM draws fresh noise at every step.
     """
     from lerobot.policies.multi_task_dit.modeling_multi_task_dit import MultiTaskDiTPolicy
     from tokenizers.processors import TemplateProcessing
@@ -442,6 +450,7 @@ def make_tiny_multi_task_dit(
         horizon=4,
         n_action_steps=4,
         objective=objective,
+        noise_scheduler_type=noise_scheduler,
         num_inference_steps=10,
         num_integration_steps=10,
         hidden_dim=32,
