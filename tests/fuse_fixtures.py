@@ -34,6 +34,25 @@ TASKS = {
 TINY_OVERRIDES = dict(CPU_FUSE_OVERRIDES, audio_sample_rate=SAMPLE_RATE)
 
 
+def open_fused_conditioning(policy, seed: int = 0) -> None:
+    """multi_task_dit: draws the DiT's adaLN columns that read the pooled fusion vector, as training would.
+
+    They start at zero (so that FuSe starts as the bare policy), which keeps FuSe's new tokens away from
+    the actions at initialisation; a test that checks that a token reaches the actions opens them first.
+    The other backbones read the new tokens from the start: nothing to do.
+    """
+    backbone = policy.model.backbone
+    if backbone.module_name != "dit":
+        return
+    generator = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for block in backbone.dit.noise_predictor.transformer_blocks:
+            weight = block.adaLN_modulation[-1].weight
+            weight[:, -backbone.width :] = (
+                torch.randn(weight.shape[0], backbone.width, generator=generator) * 0.5
+            )
+
+
 def input_features() -> dict[str, PolicyFeature]:
     visual, state = FeatureType.VISUAL, FeatureType.STATE
     features = {CAMERA: PolicyFeature(visual, (3, *IMAGE_HW))}

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from fuse_fixtures import TACTILE, VALID, WAVEFORM, raw_batch, tiny_config
+from fuse_fixtures import TACTILE, VALID, WAVEFORM, open_fused_conditioning, raw_batch, tiny_config
 from lerobot.configs import PreTrainedConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 from safetensors.torch import load_file
@@ -171,9 +171,7 @@ def test_fuse_without_new_sensors_is_the_bare_multi_task_dit(variant, checkpoint
     other_image = dict(observation, **{"observation.images.primary": torch.rand(3, 3, 32, 32)})
     torch.manual_seed(11)
     assert not torch.allclose(policy.predict_action_chunk(other_image), fuse_actions, atol=1e-4)
-    with torch.no_grad():
-        for block in policy.model.backbone.dit.noise_predictor.transformer_blocks:
-            block.adaLN_modulation[-1].weight[:, -policy.config.fusion_width :].normal_(std=0.5)
+    open_fused_conditioning(policy)
     torch.manual_seed(11)
     assert not torch.allclose(policy.predict_action_chunk(observation), fuse_actions, atol=1e-4)
 

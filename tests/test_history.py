@@ -2,7 +2,7 @@
 
 import pytest
 import torch
-from fuse_fixtures import BACKBONE_TYPES, CAMERA, STATE, TACTILE, raw_batch
+from fuse_fixtures import BACKBONE_TYPES, CAMERA, STATE, TACTILE, open_fused_conditioning, raw_batch
 
 from lerobot_fuse.history import HISTORY, STATE_WINDOW
 
@@ -34,6 +34,7 @@ def test_the_window_is_the_last_n_obs_steps_frames(make_policy):
 def test_acting_builds_the_window_training_sees(make_policy):
     """select_action's queue, step by step, gives the actions of the preprocessed training window."""
     policy, pre, _ = make_policy(n_obs_steps=2, n_action_steps=2, chunk_size=4)
+    open_fused_conditioning(policy)
     policy.eval()
     frames = [_acting(raw_batch(2, seed=s)) for s in range(4)]
     for frame in frames:  # an episode's tactile background and task stay the same

@@ -2,7 +2,7 @@
 
 import pytest
 import torch
-from fuse_fixtures import BACKBONE_TYPES, TACTILE, raw_batch
+from fuse_fixtures import BACKBONE_TYPES, TACTILE, open_fused_conditioning, raw_batch
 
 from lerobot_fuse.match_token import MATCH
 from lerobot_fuse.vocabulary import COMBINATIONS, COMMAND_MASK, COMMAND_ORDER, COMMAND_TOKENS, MODALITIES
@@ -70,12 +70,15 @@ def test_the_option_is_off_by_default_and_needs_the_contrastive_loss(make_policy
 def test_the_actions_read_the_token(make_policy):
     """The token is in the action prefix of every backbone: its embedding changes the sampled actions."""
     policy, pre, _ = make_policy(match_token=True)
+    open_fused_conditioning(policy)
     policy.eval()
     batch = pre(_acting(raw_batch(2)))
     noise = torch.randn(2, policy.config.chunk_size, 7, generator=torch.Generator().manual_seed(1))
     base = policy.predict_action_chunk(batch, noise=noise)
     with torch.no_grad():
-        policy.model.match_token.embed.bias.add_(1.0)
+        # Not a uniform shift: LayerNorm (multi_task_dit's fusion transformer) removes that exactly.
+        bias = policy.model.match_token.embed.bias
+        bias.add_(torch.linspace(-1.0, 1.0, bias.numel()))
     assert (policy.predict_action_chunk(batch, noise=noise) - base).abs().max() > 1e-4
 
 

@@ -87,23 +87,34 @@ def test_backbone_weights_are_loaded_and_new_modules_are_reported(
     with caplog.at_level("INFO"):
         policy, _, _ = make_policy()
     saved = load_file(str(tiny_backbones(backbone_type) / "model.safetensors"))
-    key = "model.action_out_proj.weight"
     backbone = policy.model.backbone
+    # The action output layer, under LeRobot's own module's key (the checkpoint's without its prefix).
+    name = (
+        "noise_predictor.output_proj.weight"
+        if backbone_type == "multi_task_dit"
+        else "action_out_proj.weight"
+    )
+    key = backbone.checkpoint_prefix + name
     module = getattr(backbone, backbone.module_name)  # LeRobot's own module, keys as in the checkpoint
-    assert torch.equal(module.state_dict()["action_out_proj.weight"], saved[key])
+    assert torch.equal(module.state_dict()[name], saved[key])
     assert len(policy.backbone_load_report["loaded"]) == len(saved)
     message = next(r.message for r in caplog.records if "backbone tensors loaded" in r.message)
     new_modules = message.split("new modules (random init): ")[1]
+    # multi_task_dit's adapter owns new modules beside LeRobot's (docs/backbones.md).
+    fusion = {
+        f"backbone.{m}"
+        for m in ("camera_projections", "language_projection", "state_projection", "text_projection")
+    } | {"backbone.fusion", "backbone.pooling"}
     assert set(new_modules.split(", ")) == {
         "tactile_encoder",
         "audio_encoder",
         "readouts",
         "contrastive",
         "decoder",
-    }
+    } | (fusion if backbone_type == "multi_task_dit" else set())
     scratch, _, _ = make_policy(seed=1, load_backbone_weights=False)
     module = getattr(scratch.model.backbone, scratch.model.backbone.module_name)
-    assert not torch.equal(module.state_dict()["action_out_proj.weight"], saved[key])
+    assert not torch.equal(module.state_dict()[name], saved[key])
 
 
 @pytest.mark.parametrize("backbone_type", BACKBONE_TYPES)

@@ -397,7 +397,14 @@ class FusePolicy(PreTrainedPolicy):
     def _load_backbone(self) -> None:
         report = self.model.backbone.load_pretrained_weights()
         backbone_names = {f"backbone.{k}" for k in report["loaded"]}
-        new = sorted({n.split(".")[0] for n, _ in self.model.named_parameters() if n not in backbone_names})
+        # Modules the backbone adapter adds beside LeRobot's (multi_task_dit) are named one level deeper.
+        new = sorted(
+            {
+                ".".join(n.split(".")[: 2 if n.startswith("backbone.") else 1])
+                for n, _ in self.model.named_parameters()
+                if n not in backbone_names
+            }
+        )
         logging.info(
             "FuSe: %d backbone tensors loaded from %s; missing in checkpoint: %s; unexpected: %s; shape "
             "mismatch (left random): %s; new modules (random init): %s",
