@@ -328,7 +328,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         choices=sorted(SIZES),
         default="tiny",
         help="tiny (tests), cpu (the reproduction's; SmolVLA: 64 image tokens per camera, a new 4-action "
-        "chunk every step) or base (published architecture; pi0/pi05 config only)",
+        "chunk every step) or base (published architecture; pi0/pi05 config only); multi_task_dit: tiny only",
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
