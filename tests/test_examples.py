@@ -161,6 +161,21 @@ def test_bag_outcomes_counts_closes_that_felt_nothing():
     assert summarise([{**record, "closes": 0, "empty_closes": 0}])["empty_close_share"] is None
 
 
+def test_bag_action_spread_separates_bias_from_spread(checkpoint):
+    example = load_example("bag_action_spread")
+    label = np.array([0.05, 0.0, -0.02])
+    # Draws centred 3 cm off the label along y, spread +-1 cm along x only.
+    draws = label + np.array([[0.01, 0.03, 0.0], [-0.01, 0.03, 0.0]])
+    bias, spread = example.bias_and_spread(draws, label)
+    assert bias == pytest.approx(0.03) and spread == pytest.approx(0.01)
+    assert example.bias_and_spread(np.stack([label, label]), label) == (0.0, 0.0)
+    with pytest.raises(ValueError, match=r"expected draws \(N, 3\)"):
+        example.bias_and_spread(draws[:, :2], label)
+    # On a checkpoint: one state per expert step, and a fresh chunk per draw (so the draws differ).
+    result = example.measure(str(checkpoint), scenes=1, steps=2, samples=3, seed=1000)
+    assert result["states"] == 2 and result["spread_mean_m"] > 0.0
+
+
 def test_bag_outcomes_summary_counts_lifts_of_the_named_object():
     summarise = load_example("bag_outcomes").summarise
     record = {"success": False, "wrong_lift": False, "touched_target": False, "timed_out": True, "closes": 3}
