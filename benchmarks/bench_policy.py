@@ -1,9 +1,9 @@
 """FuSe against the bare backbone it wraps: training step time, select_action latency, peak memory.
 
-For each backbone (`--backbones smolvla pi0 pi05`) and size, both policies are built from the same backbone
-checkpoint (`lerobot-fuse make-tiny-backbone --backbone B --size S`, random weights) with the same cameras,
-state, action chunk and batch; both are fed the same batch from FuSe's preprocessor (the bare policy
-reads its cameras, state, tokens and actions from it; preprocessing is not timed). Timings are measured side by side in one process, interleaving the two
+For each backbone (`--backbones smolvla pi0 pi05 multi_task_dit`) and size, both policies are built from the
+same backbone checkpoint (`lerobot-fuse make-tiny-backbone --backbone B --size S`, random weights) with the
+same cameras, state, action chunk and batch; both are fed the same batch from FuSe's preprocessor (the bare
+policy reads its cameras, state, tokens and actions from it; preprocessing is not timed). Timings are measured side by side in one process, interleaving the two
 policies repetition by repetition so machine load affects both alike; each FuSe figure is printed with
 its ratio to the bare backbone's. On a CPU the process's CPU time is printed too: on a machine shared with other
 jobs it moves much less with their load than the wall-clock time does. Peak memory of one training step is measured in a fresh child process per policy
@@ -16,6 +16,15 @@ FuSe's training modes are compared in the same run: `--fuse-modes` lists them, e
 `faithful` (packed:7, every combination every step) and `masked` (masked:7, the layout before issue 10:
 every auxiliary pass the whole prefix). The modes share one FuSe model (only the two fields change
 between steps), so they cost no extra memory and see the same weights' shapes.
+
+`multi_task_dit` (`--sizes tiny` only: LeRobot publishes no base checkpoint of it) compares FuSe with
+LeRobot's own `MultiTaskDiTPolicy` loaded from the same tiny checkpoint
+(`MultiTaskDiTBackbone.load_bare_policy`, with FuSe's action chunk and denoising steps). Its train step reads
+FuSe's batch with the state given LeRobot's observation-step axis (`bare_train_batch`); its select_action
+reads FuSe's observation as it is (LeRobot's `select_action` fills the observation queues that its
+`predict_action_chunk` stacks). Its CLIP vision encoder is frozen, as FuSe's default
+`freeze_vision_encoder=true` freezes FuSe's (LeRobot's policy has no such option), so both train the same
+modules of the checkpoint.
 
 Usage:
     .venv/bin/python benchmarks/bench_policy.py --backbones smolvla pi0 pi05 --sizes tiny base \
@@ -82,11 +91,41 @@ def mode_overrides(mode: str) -> dict:
     return {"auxiliary_pass_layout": layout, "generative_combinations_per_step": int(combinations)}
 
 
+# Sizes a backbone can be built at (`make-tiny-backbone --size`); the others take every `--sizes` choice.
+BACKBONE_SIZES = {"multi_task_dit": ("tiny",)}
+
+
+def check_size(backbone_type: str, size: str) -> None:
+    """Raises ValueError when `size` is not one `backbone_type` can be built at."""
+    sizes = BACKBONE_SIZES.get(backbone_type)
+    if sizes is not None and size not in sizes:
+        raise ValueError(
+            f"--sizes {size!r} is not available for {backbone_type}: it supports {', '.join(sizes)} only "
+            "(LeRobot publishes no base checkpoint of it, and no cpu size is defined)"
+        )
+
+
 def image_side(config) -> int:
     """Side of the square images the backbone's config resizes cameras to."""
     if getattr(config, "resize_imgs_with_padding", None):
         return config.resize_imgs_with_padding[0]
+    if getattr(config, "image_resize_shape", None):  # multi_task_dit
+        return config.image_resize_shape[0]
     return config.image_resolution[0]
+
+
+def bare_train_batch(backbone_type: str, batch: dict) -> dict:
+    """FuSe's preprocessed training batch as the bare policy's `forward` reads it.
+
+    LeRobot's `MultiTaskDiTPolicy` reads the state with an observation-step axis, (B, 1, state), as its data
+    loader gives it (`n_obs_steps=1`; it stacks the cameras itself). The other backbones read FuSe's batch
+    as it is.
+    """
+    if backbone_type != "multi_task_dit":
+        return batch
+    from lerobot.utils.constants import OBS_STATE
+
+    return {**batch, OBS_STATE: batch[OBS_STATE][:, None]}
 
 
 def build(
@@ -109,8 +148,27 @@ def build(
     fuse, pre = _build_fuse(backbone, backbone_type, encoders, device, mode, inputs, outputs)
     if kind == "fuse":
         return fuse, pre
+    fuse_config = fuse.config
     del fuse
-    base.input_features = {k: v for k, v in inputs.items() if "tactile" not in k and "audio" not in k}
+    bare_inputs = {k: v for k, v in inputs.items() if "tactile" not in k and "audio" not in k}
+    if backbone_type == "multi_task_dit":
+        policy = adapter.load_bare_policy(
+            backbone,
+            input_features=bare_inputs,
+            output_features=outputs,
+            horizon=fuse_config.chunk_size,
+            n_action_steps=fuse_config.n_action_steps,
+            num_inference_steps=fuse_config.num_denoising_steps,
+            num_integration_steps=fuse_config.num_denoising_steps,
+            device=device,
+        )
+        if fuse_config.freeze_vision_encoder:  # as FuSe's adapter freezes its CLIP vision
+            encoder = policy.observation_encoder
+            for module in (encoder.vision_encoder, encoder.vision_encoders):
+                if module is not None:
+                    module.requires_grad_(False)
+        return policy.to(device), pre
+    base.input_features = bare_inputs
     base.output_features = outputs
     base.chunk_size = base.n_action_steps = 4
     base.device = device
@@ -286,6 +344,8 @@ def _peak_child(
 
     policy, pre = build(kind, Path(backbone), encoders, device, mode, backbone_type)
     batch = pre(make_batch(batch_size, image_side(PreTrainedConfig.from_pretrained(backbone))))
+    if kind == "bare":
+        batch = bare_train_batch(backbone_type, batch)
     optimizer = torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=1e-4)
     if device.startswith("cuda"):
         torch.cuda.reset_peak_memory_stats()
@@ -335,6 +395,7 @@ def run(
 ) -> list[str]:
     from lerobot_fuse.backbones.tiny_backbone import make_tiny_backbone
 
+    check_size(backbone_type, size)
     shared = size == "base" and backbone_type != "smolvla"
     backbone = workdir / f"{backbone_type}_{size}"
     if not (backbone / "config.json").exists():
@@ -359,8 +420,10 @@ def run(
     raw = make_batch(batch_size, image_side(policies["bare"][0].config))
     # One preprocessed batch for both (the bare policy ignores FuSe's keys).
     batch = policies["fuse"][1]({**raw})
-    batches = {kind: batch for kind in policies}
-    observations = {kind: {k: v for k, v in b.items() if k != "action"} for kind, b in batches.items()}
+    batches = {"bare": bare_train_batch(backbone_type, batch), "fuse": batch}
+    # Both act on FuSe's observation as it is (multi_task_dit's select_action adds the step axis itself).
+    observation = {k: v for k, v in batch.items() if k != "action"}
+    observations = {kind: observation for kind in policies}
     optimizers = {
         kind: torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=1e-4)
         for kind, (policy, _) in policies.items()
@@ -493,7 +556,12 @@ def check_cost(size: str, encoders: str, batch_size: int, reps: int, device: str
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--backbones", nargs="+", default=["smolvla"], choices=["smolvla", "pi0", "pi05"])
+    parser.add_argument(
+        "--backbones",
+        nargs="+",
+        default=["smolvla"],
+        choices=["smolvla", "pi0", "pi05", "multi_task_dit"],
+    )
     parser.add_argument("--sizes", nargs="+", default=["tiny"], choices=["tiny", "cpu", "base"])
     parser.add_argument("--encoders", nargs="+", default=["small", "paper"], choices=["small", "paper"])
     parser.add_argument("--batch", type=int, default=2)
@@ -520,6 +588,12 @@ def main() -> None:
     args = parser.parse_args()
     for mode in args.fuse_modes:
         mode_overrides(mode)  # fail early on a malformed entry
+    for backbone_type in args.backbones:  # fail early on a size a backbone lacks
+        for size in args.sizes:
+            try:
+                check_size(backbone_type, size)
+            except ValueError as error:
+                parser.error(str(error))
     args.workdir.mkdir(parents=True, exist_ok=True)
     print(
         f"device={args.device} batch={args.batch} reps={args.reps} torch_threads={torch.get_num_threads()}",
