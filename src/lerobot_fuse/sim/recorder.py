@@ -51,11 +51,15 @@ def _state_expert(task: str, bag_aim: str) -> Callable[[FuseSimEnv], np.ndarray]
 
 
 def _takeover(
-    env: FuseSimEnv, observation: dict, steps: int, task: str, vision_only: bool, bag_aim: str = "exact"
+    env: FuseSimEnv,
+    observation: dict,
+    steps: int,
+    task: str,
+    vision_only: bool,
+    expert_action: Callable[[FuseSimEnv], np.ndarray],
 ) -> list[dict]:
-    """Frames of the state-only expert driving a copy of `env` from its current state."""
+    """Frames of the state-only `expert_action` driving a copy of `env` from its current state."""
     twin = copy.deepcopy(env)
-    expert_action = _state_expert(twin.scene.task, bag_aim)
     frames = []
     for _ in range(steps):
         action = expert_action(twin)
@@ -368,7 +372,9 @@ def record_dataset(
                 else:
                     action = state_expert(env)
                     if takeover_steps and step % actor.replan_every == 0:
-                        takeover = _takeover(env, observation, takeover_steps, simple, vision_only, bag_aim)
+                        takeover = _takeover(
+                            env, observation, takeover_steps, simple, vision_only, state_expert
+                        )
                         if len(takeover) >= MIN_TAKEOVER_FRAMES:
                             takeovers.append(takeover)
                     policy_action = actor.act(observation, env.scene.instruction)
