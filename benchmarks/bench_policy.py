@@ -163,10 +163,9 @@ def build(
             device=device,
         )
         if fuse_config.freeze_vision_encoder:  # as FuSe's adapter freezes its CLIP vision
-            encoder = policy.observation_encoder
-            for module in (encoder.vision_encoder, encoder.vision_encoders):
-                if module is not None:
-                    module.requires_grad_(False)
+            from lerobot_fuse.backbones.multi_task_dit import freeze_clip_vision
+
+            freeze_clip_vision(policy.observation_encoder)
         return policy.to(device), pre
     base.input_features = bare_inputs
     base.output_features = outputs

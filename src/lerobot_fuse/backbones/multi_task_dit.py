@@ -29,7 +29,7 @@ from pathlib import Path
 import einops
 import torch
 import torch.nn.functional as F  # noqa: N812
-from lerobot.configs import FeatureType, PolicyFeature, PreTrainedConfig
+from lerobot.configs import PreTrainedConfig
 from lerobot.policies.multi_task_dit.configuration_multi_task_dit import MultiTaskDiTConfig
 from lerobot.utils.constants import OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
 from torch import Tensor, nn
@@ -47,6 +47,13 @@ def _resolve_clip(name: str, checkpoint_dir: Path) -> str:
     """A CLIP folder named relative to the checkpoint (tiny checkpoints) as an absolute path."""
     local = checkpoint_dir / name
     return str(local.resolve()) if not Path(name).is_absolute() and local.is_dir() else name
+
+
+def freeze_clip_vision(encoder: nn.Module) -> None:
+    """Freezes the CLIP vision encoder(s) of LeRobot's `ObservationEncoder` (shared, or one per camera)."""
+    for module in (encoder.vision_encoder, encoder.vision_encoders):
+        if module is not None:
+            module.requires_grad_(False)
 
 
 def load_multi_task_dit_config(backbone_path: str, fuse_config) -> tuple[MultiTaskDiTConfig, Path]:
@@ -115,41 +122,34 @@ class LeRobotMultiTaskDiT(nn.Module):
         )
 
 
-class FusionBlock(nn.Module):
-    """A pre-LayerNorm transformer layer taking an arbitrary (B, L, L) boolean attention mask."""
+class FusionTransformer(nn.Module):
+    """FuSe's trunk over the DiT policy's observation tokens and the new sensors: torch's pre-LayerNorm
+    encoder with `attention.py`'s (B, L, L) mask (no positions: the groups are told apart by their own
+    projections and the sensor encoders' position embeddings)."""
 
-    def __init__(self, width: int, num_heads: int):
+    def __init__(self, width: int, num_layers: int, num_heads: int):
         super().__init__()
         if width % num_heads:
             raise ValueError(f"fusion_heads ({num_heads}) must divide fusion_width ({width})")
         self.num_heads = num_heads
-        self.norm1 = nn.LayerNorm(width)
-        self.qkv = nn.Linear(width, 3 * width)
-        self.out = nn.Linear(width, width)
-        self.norm2 = nn.LayerNorm(width)
-        self.mlp = nn.Sequential(nn.Linear(width, 4 * width), nn.GELU(), nn.Linear(4 * width, width))
-
-    def forward(self, x: Tensor, attention: Tensor) -> Tensor:
-        q, k, v = einops.rearrange(self.qkv(self.norm1(x)), "b l (n h d) -> n b h l d", n=3, h=self.num_heads)
-        # True = may attend, as `attention.py` writes it (every row holds at least its own token).
-        mixed = F.scaled_dot_product_attention(q, k, v, attn_mask=attention[:, None])
-        x = x + self.out(einops.rearrange(mixed, "b h l d -> b l (h d)"))
-        return x + self.mlp(self.norm2(x))
-
-
-class FusionTransformer(nn.Module):
-    """FuSe's trunk over the DiT policy's observation tokens and the new sensors (no positions: the
-    groups are told apart by their own projections and the sensor encoders' position embeddings)."""
-
-    def __init__(self, width: int, num_layers: int, num_heads: int):
-        super().__init__()
-        self.blocks = nn.ModuleList([FusionBlock(width, num_heads) for _ in range(num_layers)])
-        self.norm = nn.LayerNorm(width)
+        layer = nn.TransformerEncoderLayer(
+            width,
+            num_heads,
+            dim_feedforward=4 * width,
+            dropout=0.0,
+            activation="gelu",
+            batch_first=True,
+            norm_first=True,
+        )
+        self.encoder = nn.TransformerEncoder(
+            layer, num_layers, norm=nn.LayerNorm(width), enable_nested_tensor=False
+        )
 
     def forward(self, tokens: Tensor, attention: Tensor) -> Tensor:
-        for block in self.blocks:
-            tokens = block(tokens, attention)
-        return self.norm(tokens)
+        # `attention.py` writes True = may attend (every row holds its own token); torch masks where True,
+        # one (L, L) mask per sample and head.
+        blocked = (~attention).repeat_interleave(self.num_heads, dim=0)
+        return self.encoder(tokens, mask=blocked)
 
 
 class MultiTaskDiTBackbone(Backbone):
@@ -169,9 +169,7 @@ class MultiTaskDiTBackbone(Backbone):
         self.dit = LeRobotMultiTaskDiT(dit_config, extra_conditioning=self.width)
         encoder = self.dit.observation_encoder
         if fuse_config.freeze_vision_encoder:
-            for module in (encoder.vision_encoder, encoder.vision_encoders):
-                if module is not None:
-                    module.requires_grad_(False)
+            freeze_clip_vision(encoder)
         # New modules (random init; the checkpoint has none of them).
         vision = encoder.vision_encoder or encoder.vision_encoders[0]
         self.camera_projections = nn.ModuleList(
@@ -416,7 +414,7 @@ def make_tiny_multi_task_dit(
     from tokenizers.processors import TemplateProcessing
     from transformers import CLIPConfig, CLIPModel
 
-    from lerobot_fuse.backbones.tiny_backbone import build_tokenizer
+    from lerobot_fuse.backbones.tiny_backbone import build_tokenizer, tiny_policy_features
 
     if size != "tiny":
         raise ValueError(f"--size for multi_task_dit must be 'tiny' (no published base), found {size!r}")
@@ -445,6 +443,7 @@ def make_tiny_multi_task_dit(
     )
     CLIPModel(clip).save_pretrained(clip_dir)
     image_side = 32
+    inputs, outputs = tiny_policy_features(cameras, image_side, state_dim)
     config = MultiTaskDiTConfig(
         n_obs_steps=1,
         horizon=4,
@@ -463,14 +462,8 @@ def make_tiny_multi_task_dit(
         image_crop_shape=None,
         device="cpu",
         push_to_hub=False,
-        input_features={
-            **{
-                f"observation.images.{camera}": PolicyFeature(FeatureType.VISUAL, (3, image_side, image_side))
-                for camera in cameras
-            },
-            "observation.state": PolicyFeature(FeatureType.STATE, (state_dim,)),
-        },
-        output_features={"action": PolicyFeature(FeatureType.ACTION, (7,))},
+        input_features=inputs,
+        output_features=outputs,
     )
     policy = MultiTaskDiTPolicy(config)
     with torch.no_grad():

@@ -464,9 +464,8 @@ def write_tiny_checkpoint(
     only: 3B random float32 weights would be 13 GB of noise; FuSe builds them with
     ``load_backbone_weights=false``, and the published ``lerobot/pi0_base`` holds the real ones.
     """
-    from lerobot.configs import FeatureType, PolicyFeature
 
-    from lerobot_fuse.backbones.tiny_backbone import build_tokenizer
+    from lerobot_fuse.backbones.tiny_backbone import build_tokenizer, tiny_policy_features
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -475,16 +474,10 @@ def write_tiny_checkpoint(
     if size not in (*PRESETS, "base"):
         raise ValueError(f"--size for pi0/pi05 must be one of {[*PRESETS, 'base']}, found {size!r}")
     sizes, resolution = PRESETS.get(size, (None, 224))
-    features = {
-        **{
-            f"observation.images.{camera}": PolicyFeature(FeatureType.VISUAL, (3, resolution, resolution))
-            for camera in cameras
-        },
-        "observation.state": PolicyFeature(FeatureType.STATE, (state_dim,)),
-    }
+    features, outputs = tiny_policy_features(cameras, resolution, state_dim)
     values = dict(
         input_features=features,
-        output_features={"action": PolicyFeature(FeatureType.ACTION, (7,))},
+        output_features=outputs,
         device="cpu",
         push_to_hub=False,
     )

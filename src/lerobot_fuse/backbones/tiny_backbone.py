@@ -174,6 +174,18 @@ def _tokenizer_corpus() -> list[str]:
     return sentences
 
 
+def tiny_policy_features(cameras, image_side: int, state_dim: int) -> tuple[dict, dict]:
+    """The (input, output) features of a tiny checkpoint: square cameras, a state vector, 7-D actions."""
+    from lerobot.configs import FeatureType, PolicyFeature
+
+    inputs = {
+        f"observation.images.{camera}": PolicyFeature(FeatureType.VISUAL, (3, image_side, image_side))
+        for camera in cameras
+    }
+    inputs["observation.state"] = PolicyFeature(FeatureType.STATE, (state_dim,))
+    return inputs, {"action": PolicyFeature(FeatureType.ACTION, (7,))}
+
+
 def build_tokenizer(vocab_size: int):
     """Trains a byte-level BPE tokenizer locally and wraps it the way SmolVLA and SmolVLM expect."""
     from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
@@ -268,7 +280,6 @@ def make_tiny_backbone(
         The checkpoint directory, usable as FuSe's `backbone_path` or SmolVLA's `pretrained_path`.
     """
     import torch
-    from lerobot.configs import FeatureType, PolicyFeature
     from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
     from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
     from lerobot.policies.smolvla.processor_smolvla import make_smolvla_pre_post_processors
@@ -287,19 +298,14 @@ def make_tiny_backbone(
     vlm_dir = build_vlm_dir(out_dir / VLM_SUBDIR, size)
     torch.manual_seed(seed)
     image_size = SIZES[size]["vision"]["image_size"]
+    inputs, outputs = tiny_policy_features(cameras, image_size, state_dim)
     config = SmolVLAConfig(
         vlm_model_name=str(vlm_dir.resolve()),
         load_vlm_weights=False,
         device="cpu",
         push_to_hub=False,
-        input_features={
-            **{
-                f"observation.images.{camera}": PolicyFeature(FeatureType.VISUAL, (3, image_size, image_size))
-                for camera in cameras
-            },
-            "observation.state": PolicyFeature(FeatureType.STATE, (state_dim,)),
-        },
-        output_features={"action": PolicyFeature(FeatureType.ACTION, (7,))},
+        input_features=inputs,
+        output_features=outputs,
         **SIZES[size]["smolvla"],
     )
     policy = SmolVLAPolicy(config)
