@@ -17,8 +17,9 @@ FuSe's training modes are compared in the same run: `--fuse-modes` lists them, e
 every auxiliary pass the whole prefix). The modes share one FuSe model (only the two fields change
 between steps), so they cost no extra memory and see the same weights' shapes.
 
-`multi_task_dit` (`--sizes tiny` only: LeRobot publishes no base checkpoint of it) compares FuSe with
-LeRobot's own `MultiTaskDiTPolicy` loaded from the same tiny checkpoint
+`multi_task_dit` (`--sizes tiny` or `base`: LeRobot's default DiT over CLIP ViT-B/16's architecture, random
+weights, since LeRobot publishes no checkpoint of it) compares FuSe with LeRobot's own `MultiTaskDiTPolicy`
+loaded from the same checkpoint
 (`MultiTaskDiTBackbone.load_bare_policy`, with FuSe's action chunk and denoising steps). Its train step reads
 FuSe's batch with the state given LeRobot's observation-step axis (`bare_train_batch`); its select_action
 reads FuSe's observation as it is (LeRobot's `select_action` fills the observation queues that its
@@ -92,7 +93,7 @@ def mode_overrides(mode: str) -> dict:
 
 
 # Sizes a backbone can be built at (`make-tiny-backbone --size`); the others take every `--sizes` choice.
-BACKBONE_SIZES = {"multi_task_dit": ("tiny",)}
+BACKBONE_SIZES = {"multi_task_dit": ("tiny", "base")}
 
 
 def check_size(backbone_type: str, size: str) -> None:
@@ -101,7 +102,7 @@ def check_size(backbone_type: str, size: str) -> None:
     if sizes is not None and size not in sizes:
         raise ValueError(
             f"--sizes {size!r} is not available for {backbone_type}: it supports {', '.join(sizes)} only "
-            "(LeRobot publishes no base checkpoint of it, and no cpu size is defined)"
+            "(no cpu size is defined for it)"
         )
 
 
@@ -395,7 +396,7 @@ def run(
     from lerobot_fuse.backbones.tiny_backbone import make_tiny_backbone
 
     check_size(backbone_type, size)
-    shared = size == "base" and backbone_type != "smolvla"
+    shared = size == "base" and backbone_type in ("pi0", "pi05")
     backbone = workdir / f"{backbone_type}_{size}"
     if not (backbone / "config.json").exists():
         make_tiny_backbone(backbone, size=size, backbone=backbone_type)

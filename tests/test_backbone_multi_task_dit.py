@@ -24,6 +24,7 @@ from safetensors.torch import load_file
 from lerobot_fuse.backbones.multi_task_dit import (
     ADALN_WEIGHT,
     CLIP_SUBDIR,
+    MULTI_TASK_DIT_SIZES,
     MultiTaskDiTBackbone,
     make_tiny_multi_task_dit,
 )
@@ -96,8 +97,30 @@ def test_make_tiny_backbone_writes_a_checkpoint_lerobot_loads(tmp_path):
         if name in saved:
             assert torch.equal(tensor, saved[name]), name
     assert saved[ADALN_WEIGHT.format(0)].abs().sum() > 0
-    with pytest.raises(ValueError, match="no published base"):
-        make_tiny_multi_task_dit(tmp_path / "base", size="base")
+    with pytest.raises(
+        ValueError, match=r"--size for multi_task_dit must be one of \['base', 'tiny'\], found 'cpu'"
+    ):
+        make_tiny_multi_task_dit(tmp_path / "cpu", size="cpu")
+
+
+def test_base_size_is_clip_vit_b16_under_lerobots_default_dit():
+    """The benchmark's base size: openai/clip-vit-base-patch16's architecture (built on the meta device, no
+    weights) and LeRobot's own DiT defaults."""
+    from transformers import CLIPConfig, CLIPModel
+
+    spec = MULTI_TASK_DIT_SIZES["base"]
+    clip = CLIPConfig(
+        text_config=dict(spec["clip_text"], vocab_size=spec["text_vocab_size"], max_position_embeddings=77),
+        vision_config=spec["clip_vision"],
+        projection_dim=spec["projection_dim"],
+    )
+    with torch.device("meta"):
+        model = CLIPModel(clip)
+    assert sum(p.numel() for p in model.parameters()) == 149_620_737  # the published model's count
+    assert model.vision_model.embeddings.num_patches == 196
+    assert spec["dit"] == {}  # nothing overridden: LeRobot's horizon, width, depth and heads
+    tiny = MULTI_TASK_DIT_SIZES["tiny"]["dit"]
+    assert tiny["hidden_dim"] < 512 and tiny["num_layers"] < 6
 
 
 def test_backbone_path_is_required_and_one_observation_step(checkpoints, tmp_path):

@@ -381,6 +381,45 @@ class MultiTaskDiTBackbone(Backbone):
         return actions[..., : self.action_dim]
 
 
+# Sizes of `make_tiny_multi_task_dit`. "base" is the architecture of LeRobot's `MultiTaskDiTConfig` defaults
+# (a 512-wide, 6-layer DiT) over openai/clip-vit-base-patch16's sizes (ViT-B/16 at 224, a 512-wide text
+# transformer); LeRobot publishes no trained checkpoint of this policy, so both sizes are random.
+_SMALL_CLIP = dict(hidden_size=32, intermediate_size=64, num_hidden_layers=2, num_attention_heads=2)
+MULTI_TASK_DIT_SIZES = {
+    "tiny": dict(
+        clip_text=dict(_SMALL_CLIP),
+        clip_vision=dict(_SMALL_CLIP, image_size=32, patch_size=8),
+        projection_dim=32,
+        text_vocab_size=None,  # the tokenizer's own size
+        dit=dict(
+            horizon=4,
+            n_action_steps=4,
+            num_inference_steps=10,
+            num_integration_steps=10,
+            hidden_dim=32,
+            num_layers=2,
+            num_heads=2,
+            timestep_embed_dim=16,
+            image_crop_shape=None,
+        ),
+    ),
+    "base": dict(
+        clip_text=dict(hidden_size=512, intermediate_size=2048, num_hidden_layers=12, num_attention_heads=8),
+        clip_vision=dict(
+            hidden_size=768,
+            intermediate_size=3072,
+            num_hidden_layers=12,
+            num_attention_heads=12,
+            image_size=224,
+            patch_size=16,
+        ),
+        projection_dim=512,
+        text_vocab_size=49408,
+        dit=dict(),  # LeRobot's defaults (horizon 32, 24 actions per call, hidden 512, 6 layers, 8 heads)
+    ),
+}
+
+
 def make_tiny_multi_task_dit(
     out_dir: str | Path,
     size: str = "tiny",
@@ -390,18 +429,19 @@ def make_tiny_multi_task_dit(
     objective: str = "diffusion",
     noise_scheduler: str = "DDIM",
 ) -> Path:
-    """Writes a random `MultiTaskDiTPolicy` checkpoint (`save_pretrained`) and the tiny CLIP it points at.
+    """Writes a random `MultiTaskDiTPolicy` checkpoint (`save_pretrained`) and the CLIP it points at.
 
-    ``OUT/clip`` holds a `transformers.CLIPModel` (vision and text, a few thousand parameters each) and
-    a byte-level BPE tokenizer trained here that adds CLIP's begin and end tokens; the checkpoint names
-    it relative to itself (``vision_encoder_name = text_encoder_name = "clip"``), resolved by
-    `MultiTaskDiTBackbone.load_bare_policy` and by FuSe. Images are resized to the CLIP's 32x32. The DiT's
-    adaLN layers, zero in LeRobot's initialisation (where the conditioning would not change the output),
-    are drawn at random so the checkpoint behaves like a trained one.
+    ``OUT/clip`` holds a `transformers.CLIPModel` (vision and text) and a byte-level BPE tokenizer trained
+    here that adds CLIP's begin and end tokens; the checkpoint names it relative to itself
+    (``vision_encoder_name = text_encoder_name = "clip"``), resolved by `MultiTaskDiTBackbone.load_bare_policy`
+    and by FuSe. The DiT's adaLN layers, zero in LeRobot's initialisation (where the conditioning would not
+    change the output), are drawn at random so the checkpoint behaves like a trained one.
 
     Args:
         out_dir: Directory to create.
-        size: Only "tiny": LeRobot publishes no base checkpoint of this policy.
+        size: "tiny" (a CLIP of a few thousand parameters per tower at 32x32 and a 32-wide DiT: the tests')
+            or "base" (`MULTI_TASK_DIT_SIZES`: LeRobot's default DiT over CLIP ViT-B/16's architecture at
+            224x224, about 200M parameters, for benchmarks; random weights, as LeRobot publishes none).
         seed: Seed of the random initialisation.
         cameras: Camera names of the input features (``observation.images.<name>``).
         state_dim: Size of ``observation.state``.
@@ -416,8 +456,11 @@ def make_tiny_multi_task_dit(
 
     from lerobot_fuse.backbones.tiny_backbone import build_tokenizer, tiny_policy_features
 
-    if size != "tiny":
-        raise ValueError(f"--size for multi_task_dit must be 'tiny' (no published base), found {size!r}")
+    if size not in MULTI_TASK_DIT_SIZES:
+        raise ValueError(
+            f"--size for multi_task_dit must be one of {sorted(MULTI_TASK_DIT_SIZES)}, found {size!r}"
+        )
+    spec = MULTI_TASK_DIT_SIZES[size]
     out_dir = Path(out_dir)
     clip_dir = out_dir / CLIP_SUBDIR
     clip_dir.mkdir(parents=True, exist_ok=True)
@@ -435,35 +478,27 @@ def make_tiny_multi_task_dit(
         eos_token_id=tokenizer.eos_token_id,
         pad_token_id=tokenizer.pad_token_id,
     )
-    small = dict(hidden_size=32, intermediate_size=64, num_hidden_layers=2, num_attention_heads=2)
+    vocab_size = max(spec["text_vocab_size"] or 0, len(tokenizer))
     clip = CLIPConfig(
-        text_config=dict(small, vocab_size=len(tokenizer), max_position_embeddings=77, **ids),
-        vision_config=dict(small, image_size=32, patch_size=8),
-        projection_dim=32,
+        text_config=dict(spec["clip_text"], vocab_size=vocab_size, max_position_embeddings=77, **ids),
+        vision_config=dict(spec["clip_vision"]),
+        projection_dim=spec["projection_dim"],
     )
     CLIPModel(clip).save_pretrained(clip_dir)
-    image_side = 32
+    image_side = spec["clip_vision"]["image_size"]
     inputs, outputs = tiny_policy_features(cameras, image_side, state_dim)
     config = MultiTaskDiTConfig(
         n_obs_steps=1,
-        horizon=4,
-        n_action_steps=4,
         objective=objective,
         noise_scheduler_type=noise_scheduler,
-        num_inference_steps=10,
-        num_integration_steps=10,
-        hidden_dim=32,
-        num_layers=2,
-        num_heads=2,
-        timestep_embed_dim=16,
         vision_encoder_name=str(clip_dir.resolve()),
         text_encoder_name=str(clip_dir.resolve()),
         image_resize_shape=(image_side, image_side),
-        image_crop_shape=None,
         device="cpu",
         push_to_hub=False,
         input_features=inputs,
         output_features=outputs,
+        **spec["dit"],
     )
     policy = MultiTaskDiTPolicy(config)
     with torch.no_grad():

@@ -3,7 +3,7 @@
 ``--backbone smolvla`` (the default, described below), ``pi0`` or ``pi05`` (a PI0/PI05 checkpoint written by
 `save_pretrained` of LeRobot's policy class, with a byte-level BPE tokenizer in ``tokenizer/``; see
 `lerobot_fuse.backbones.paligemma` for the sizes LeRobot's configs cannot name), or ``multi_task_dit`` (a
-`MultiTaskDiTPolicy` checkpoint with a tiny CLIP and its tokenizer in ``clip/``; ``--size tiny`` only, see
+`MultiTaskDiTPolicy` checkpoint with its CLIP and tokenizer in ``clip/``; ``--size tiny`` or ``base``, see
 `lerobot_fuse.backbones.multi_task_dit.make_tiny_multi_task_dit`).
 
 The directory holds a LeRobot SmolVLA policy checkpoint (``config.json``, ``model.safetensors``) and, in
@@ -274,7 +274,7 @@ def make_tiny_backbone(
             complete LeRobot policy for a data set of that shape: `lerobot-train --policy.path=DIR`
             finetunes it (its processors are saved too; the data set's statistics replace theirs).
         backbone: "smolvla", "pi0"/"pi05" (sizes "tiny" and "base"; see
-            `lerobot_fuse.backbones.paligemma.write_tiny_checkpoint`) or "multi_task_dit" (size "tiny").
+            `lerobot_fuse.backbones.paligemma.write_tiny_checkpoint`) or "multi_task_dit" (sizes "tiny" and "base").
 
     Returns:
         The checkpoint directory, usable as FuSe's `backbone_path` or SmolVLA's `pretrained_path`.
@@ -324,7 +324,7 @@ def make_tiny_backbone(
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "make-tiny-backbone",
-        help="write a random SmolVLA, pi0, pi05 (tiny or published-size) or Multi-Task DiT (tiny) checkpoint "
+        help="write a random SmolVLA, pi0, pi05 or Multi-Task DiT checkpoint (tiny or published-size) "
         "offline",
     )
     parser.add_argument("out_dir", type=Path)
@@ -334,7 +334,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         choices=sorted(SIZES),
         default="tiny",
         help="tiny (tests), cpu (the reproduction's; SmolVLA: 64 image tokens per camera, a new 4-action "
-        "chunk every step) or base (published architecture; pi0/pi05 config only); multi_task_dit: tiny only",
+        "chunk every step) or base (published architecture; pi0/pi05 config only; multi_task_dit: LeRobot's default DiT over CLIP "
+        "ViT-B/16, about 200M parameters); multi_task_dit has no cpu size",
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
