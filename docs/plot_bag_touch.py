@@ -21,7 +21,8 @@ from lerobot_fuse.recipes.results import wilson_interval  # noqa: E402
 def main(source: str, target: str) -> None:
     data = json.loads(open(source).read())
     runs = data["runs"]
-    figure, axis = plt.subplots(figsize=(12, 5))
+    # A fixed width per bar keeps the labels legible as conditions are added.
+    figure, axis = plt.subplots(figsize=(max(12, 0.3 * len(runs)), 6))
     for index, run in enumerate(runs):
         successes, partial, episodes = run["successes"], run.get("partial", 0), run["episodes"]
         rate = 100 * successes / episodes
@@ -32,7 +33,7 @@ def main(source: str, target: str) -> None:
         axis.text(index, high + 2, f"{rate:.0f}%", ha="center", fontsize=8)
     axis.axhline(100 / 3, color="gray", ls="--", lw=0.8)
     axis.text(len(runs) - 0.5, 100 / 3 + 1.5, "random pocket", color="gray", fontsize=7, ha="right")
-    axis.set_xticks(range(len(runs)), [run["label"] for run in runs], fontsize=7, rotation=35, ha="right")
+    axis.set_xticks(range(len(runs)), [run["label"] for run in runs], fontsize=7, rotation=55, ha="right")
     axis.set_ylabel("success on new bag scenes (%)")
     axis.set_ylim(0, 100)
     axis.set_title(data.get("title", "bag task"), fontsize=10)
