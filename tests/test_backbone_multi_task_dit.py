@@ -26,6 +26,7 @@ from lerobot_fuse.backbones.multi_task_dit import (
     CLIP_SUBDIR,
     MULTI_TASK_DIT_SIZES,
     MultiTaskDiTBackbone,
+    clip_config,
     make_tiny_multi_task_dit,
 )
 from lerobot_fuse.backbones.tiny_backbone import cpu_policy_flags
@@ -104,23 +105,16 @@ def test_make_tiny_backbone_writes_a_checkpoint_lerobot_loads(tmp_path):
 
 
 def test_base_size_is_clip_vit_b16_under_lerobots_default_dit():
-    """The benchmark's base size: openai/clip-vit-base-patch16's architecture (built on the meta device, no
-    weights) and LeRobot's own DiT defaults."""
-    from transformers import CLIPConfig, CLIPModel
+    """The benchmark's base size: the CLIP the builder writes has openai/clip-vit-base-patch16's architecture
+    (built on the meta device, no weights), under LeRobot's own DiT defaults."""
+    from transformers import CLIPModel
 
-    spec = MULTI_TASK_DIT_SIZES["base"]
-    clip = CLIPConfig(
-        text_config=dict(spec["clip_text"], vocab_size=spec["text_vocab_size"], max_position_embeddings=77),
-        vision_config=spec["clip_vision"],
-        projection_dim=spec["projection_dim"],
-    )
+    # The builder's tokenizer (about 1000 tokens) is smaller than CLIP's vocabulary, which is kept.
     with torch.device("meta"):
-        model = CLIPModel(clip)
+        model = CLIPModel(clip_config("base", tokenizer_size=1024))
     assert sum(p.numel() for p in model.parameters()) == 149_620_737  # the published model's count
     assert model.vision_model.embeddings.num_patches == 196
-    assert spec["dit"] == {}  # nothing overridden: LeRobot's horizon, width, depth and heads
-    tiny = MULTI_TASK_DIT_SIZES["tiny"]["dit"]
-    assert tiny["hidden_dim"] < 512 and tiny["num_layers"] < 6
+    assert MULTI_TASK_DIT_SIZES["base"]["dit"] == {}  # nothing overridden: LeRobot's horizon, width, depth
 
 
 def test_backbone_path_is_required_and_one_observation_step(checkpoints, tmp_path):

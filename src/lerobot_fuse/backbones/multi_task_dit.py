@@ -420,6 +420,20 @@ MULTI_TASK_DIT_SIZES = {
 }
 
 
+def clip_config(size: str, tokenizer_size: int = 0, **token_ids: int):
+    """The `transformers.CLIPConfig` of a `MULTI_TASK_DIT_SIZES` size, its text vocabulary at least
+    `tokenizer_size` (the tiny size's is the tokenizer's own)."""
+    from transformers import CLIPConfig
+
+    spec = MULTI_TASK_DIT_SIZES[size]
+    vocab_size = max(spec["text_vocab_size"] or 0, tokenizer_size)
+    return CLIPConfig(
+        text_config=dict(spec["clip_text"], vocab_size=vocab_size, max_position_embeddings=77, **token_ids),
+        vision_config=dict(spec["clip_vision"]),
+        projection_dim=spec["projection_dim"],
+    )
+
+
 def make_tiny_multi_task_dit(
     out_dir: str | Path,
     size: str = "tiny",
@@ -452,7 +466,7 @@ def make_tiny_multi_task_dit(
     """
     from lerobot.policies.multi_task_dit.modeling_multi_task_dit import MultiTaskDiTPolicy
     from tokenizers.processors import TemplateProcessing
-    from transformers import CLIPConfig, CLIPModel
+    from transformers import CLIPModel
 
     from lerobot_fuse.backbones.tiny_backbone import build_tokenizer, tiny_policy_features
 
@@ -478,13 +492,7 @@ def make_tiny_multi_task_dit(
         eos_token_id=tokenizer.eos_token_id,
         pad_token_id=tokenizer.pad_token_id,
     )
-    vocab_size = max(spec["text_vocab_size"] or 0, len(tokenizer))
-    clip = CLIPConfig(
-        text_config=dict(spec["clip_text"], vocab_size=vocab_size, max_position_embeddings=77, **ids),
-        vision_config=dict(spec["clip_vision"]),
-        projection_dim=spec["projection_dim"],
-    )
-    CLIPModel(clip).save_pretrained(clip_dir)
+    CLIPModel(clip_config(size, len(tokenizer), **ids)).save_pretrained(clip_dir)
     image_side = spec["clip_vision"]["image_size"]
     inputs, outputs = tiny_policy_features(cameras, image_side, state_dim)
     config = MultiTaskDiTConfig(

@@ -274,7 +274,8 @@ def make_tiny_backbone(
             complete LeRobot policy for a data set of that shape: `lerobot-train --policy.path=DIR`
             finetunes it (its processors are saved too; the data set's statistics replace theirs).
         backbone: "smolvla", "pi0"/"pi05" (sizes "tiny" and "base"; see
-            `lerobot_fuse.backbones.paligemma.write_tiny_checkpoint`) or "multi_task_dit" (sizes "tiny" and "base").
+            `lerobot_fuse.backbones.paligemma.write_tiny_checkpoint`) or "multi_task_dit" (sizes "tiny"
+            and "base").
 
     Returns:
         The checkpoint directory, usable as FuSe's `backbone_path` or SmolVLA's `pretrained_path`.
@@ -324,8 +325,8 @@ def make_tiny_backbone(
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "make-tiny-backbone",
-        help="write a random SmolVLA, pi0, pi05 or Multi-Task DiT checkpoint (tiny or published-size) "
-        "offline",
+        help="write a random SmolVLA, pi0, pi05 (tiny or published-size) or Multi-Task DiT (tiny or "
+        "LeRobot's default size) checkpoint offline",
     )
     parser.add_argument("out_dir", type=Path)
     parser.add_argument("--backbone", choices=BACKBONE_CHOICES, default="smolvla")
@@ -334,8 +335,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         choices=sorted(SIZES),
         default="tiny",
         help="tiny (tests), cpu (the reproduction's; SmolVLA: 64 image tokens per camera, a new 4-action "
-        "chunk every step) or base (published architecture; pi0/pi05 config only; multi_task_dit: LeRobot's default DiT over CLIP "
-        "ViT-B/16, about 200M parameters); multi_task_dit has no cpu size",
+        "chunk every step) or base (published architecture; pi0/pi05 config only; multi_task_dit: "
+        "LeRobot's default DiT over CLIP ViT-B/16, about 200M parameters); multi_task_dit has no cpu size",
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
