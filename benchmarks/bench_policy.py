@@ -32,9 +32,10 @@ Usage:
         --encoders small paper --batch 2 --reps 3 --fuse-modes masked faithful default
 
 `--sizes base` for pi0/pi05 is the published architecture (gemma_2b + gemma_300m, SigLIP So400m at 224;
-LeRobot's own config and classes, random init, no download). One float32 copy of its weights is about
-13 GB, so it is built once, in bfloat16 (LeRobot's `dtype="bfloat16"`: SigLIP and the norms stay float32)
-and both policies use that one module: FuSe is built around it and the bare LeRobot policy is
+LeRobot's own config and classes, random init, no download); `--sizes small` is LeRobot's smallest
+(`paligemma_variant=gemma_300m`), handled the same way. One float32 copy of the base weights is about
+13 GB, so each is built once (base in bfloat16, LeRobot's `dtype="bfloat16"`: SigLIP and the norms stay
+float32; small in float32) and both policies use that one module: FuSe is built around it and the bare LeRobot policy is
 constructed on the meta device and handed FuSe's core (`build_shared_base`). Train steps there only with
 `--base-train`, and then with the PaliGemma trunk frozen for both (`train_vlm=false`,
 `train_expert_only=true`: AdamW over 3B parameters does not fit in 24 GiB); memory is the process's peak
@@ -93,7 +94,7 @@ def mode_overrides(mode: str) -> dict:
 
 
 # Sizes a backbone can be built at (`make-tiny-backbone --size`); the others take every `--sizes` choice.
-BACKBONE_SIZES = {"multi_task_dit": ("tiny", "base")}
+BACKBONE_SIZES = {"multi_task_dit": ("tiny", "base"), "smolvla": ("tiny", "cpu", "base")}
 
 
 def check_size(backbone_type: str, size: str) -> None:
@@ -217,7 +218,7 @@ def _build_fuse(
 
 
 def build_shared_base(backbone: Path, backbone_type: str, encoders: str, device: str, train: bool) -> dict:
-    """FuSe at the published pi0/pi05 size and the bare LeRobot policy sharing one core (one copy of weights).
+    """FuSe at a LeRobot pi0/pi05 size and the bare LeRobot policy sharing one core (one copy of weights).
 
     Returns {"bare": (policy, preprocessor), "fuse": (policy, preprocessor)} as `build` gives them.
     """
@@ -231,7 +232,7 @@ def build_shared_base(backbone: Path, backbone_type: str, encoders: str, device:
     # LeRobot builds the model in float32 and then casts it (13 GB at this size before the cast): with
     # bfloat16 as the default dtype its parameters are created in bfloat16 directly.
     default_dtype = torch.get_default_dtype()
-    torch.set_default_dtype(torch.bfloat16)
+    torch.set_default_dtype(getattr(torch, base.dtype))
     try:
         extra = {"train_vlm": False} if train else {}
         fuse, pre = _build_fuse(
@@ -396,7 +397,7 @@ def run(
     from lerobot_fuse.backbones.tiny_backbone import make_tiny_backbone
 
     check_size(backbone_type, size)
-    shared = size == "base" and backbone_type in ("pi0", "pi05")
+    shared = size in ("small", "base") and backbone_type in ("pi0", "pi05")
     backbone = workdir / f"{backbone_type}_{size}"
     if not (backbone / "config.json").exists():
         make_tiny_backbone(backbone, size=size, backbone=backbone_type)
@@ -407,8 +408,11 @@ def run(
 
         backbone_spec(backbone_type).adapter_class()  # imports (registers) LeRobot's config class
         config = PreTrainedConfig.from_pretrained(backbone)
-        if config.dtype != "bfloat16":
-            config.dtype = "bfloat16"
+        # bfloat16 only where float32 does not fit: this CPU (AVX2, no AVX-512 BF16) runs bfloat16 matmuls
+        # several times slower than float32 ones.
+        dtype = "bfloat16" if size == "base" else "float32"
+        if config.dtype != dtype:
+            config.dtype = dtype
             config.save_pretrained(backbone)
         policies = build_shared_base(backbone, backbone_type, encoders, device, base_train)
     else:
@@ -562,7 +566,7 @@ def main() -> None:
         default=["smolvla"],
         choices=["smolvla", "pi0", "pi05", "multi_task_dit"],
     )
-    parser.add_argument("--sizes", nargs="+", default=["tiny"], choices=["tiny", "cpu", "base"])
+    parser.add_argument("--sizes", nargs="+", default=["tiny"], choices=["tiny", "cpu", "small", "base"])
     parser.add_argument("--encoders", nargs="+", default=["small", "paper"], choices=["small", "paper"])
     parser.add_argument("--batch", type=int, default=2)
     parser.add_argument("--reps", type=int, default=3)
@@ -583,7 +587,7 @@ def main() -> None:
     parser.add_argument(
         "--base-train",
         action="store_true",
-        help="pi0/pi05 at --sizes base: also time a train step (PaliGemma trunk frozen for both)",
+        help="pi0/pi05 at --sizes small/base: also time a train step (PaliGemma trunk frozen for both)",
     )
     args = parser.parse_args()
     for mode in args.fuse_modes:

@@ -263,8 +263,15 @@ def test_expert_read_head_dot_product_scores_grow_with_the_keys_cosine_scores_do
 
 @pytest.mark.parametrize("backbone_type", ["pi0", "pi05"])
 def test_paligemma_checkpoints_load_with_lerobots_own_loader(backbone_type, tmp_path):
+    from lerobot.policies.pi0.modeling_pi0 import PaliGemmaWithExpertModel, get_gemma_config
+
     from lerobot_fuse.backbones import backbone_spec
-    from lerobot_fuse.backbones.paligemma import SIZES_FILE, TOKENIZER_SUBDIR
+    from lerobot_fuse.backbones.paligemma import (
+        SIZES_FILE,
+        TOKENIZER_SUBDIR,
+        PaliGemmaSizes,
+        SizedPaliGemmaWithExpert,
+    )
     from lerobot_fuse.cli import main
 
     tiny = tmp_path / "tiny"
@@ -277,12 +284,29 @@ def test_paligemma_checkpoints_load_with_lerobots_own_loader(backbone_type, tmp_
     assert (
         set(policy.state_dict()) == set(saved) and 0.2e6 < sum(p.numel() for p in policy.parameters()) < 1e6
     )
-    # The published size: config only, LeRobot's own variants (and so its own classes).
-    base = tmp_path / "base"
-    assert main(["make-tiny-backbone", str(base), "--backbone", backbone_type, "--size", "base"]) == 0
-    config = PreTrainedConfig.from_pretrained(base)
-    assert (config.paligemma_variant, config.image_resolution) == ("gemma_2b", (224, 224))
-    assert not (base / "model.safetensors").exists() and not (base / SIZES_FILE).exists()
+    # LeRobot's two sizes: config only. "small" names gemma_300m and carries its sizes (LeRobot's own classes
+    # cannot build that variant); "base" is LeRobot's default, built by its own classes.
+    for size, variant in (("small", "gemma_300m"), ("base", "gemma_2b")):
+        directory = tmp_path / size
+        assert main(["make-tiny-backbone", str(directory), "--backbone", backbone_type, "--size", size]) == 0
+        config = PreTrainedConfig.from_pretrained(directory)
+        assert (config.paligemma_variant, config.image_resolution) == (variant, (224, 224))
+        assert not (directory / "model.safetensors").exists()
+    assert PaliGemmaSizes.load(tmp_path / "base") is None
+    small = PaliGemmaSizes.load(tmp_path / "small")
+    assert (small.width, small.expert_width, small.vision_width, small.patch_size) == (1024, 1024, 1152, 14)
+    # Built on the meta device (no memory): SigLIP's projection matches the language model's width, where
+    # LeRobot's own class leaves it at 2048 (so its image and text embeddings cannot be concatenated).
+    with torch.device("meta"):
+        trunk = SizedPaliGemmaWithExpert(small, (False, False), "float32", 224, True, True)
+        upstream = PaliGemmaWithExpertModel(
+            get_gemma_config("gemma_300m"), get_gemma_config("gemma_300m"), precision="float32"
+        )
+    for model, width in ((trunk, 1024), (upstream, 2048)):
+        assert model.paligemma.model.multi_modal_projector.linear.out_features == width
+        assert model.paligemma.config.text_config.hidden_size == 1024
+    with pytest.raises(ValueError, match=r"--size must be one of \['base', 'cpu', 'tiny'\], found 'small'"):
+        main(["make-tiny-backbone", str(tmp_path / "s"), "--size", "small"])  # SmolVLA has no such size
     with pytest.raises(SystemExit, match="only the SmolVLA backbone"):
         main(
             ["make-tiny-backbone", str(tmp_path / "g"), "--backbone", backbone_type, "--grounding-steps", "1"]

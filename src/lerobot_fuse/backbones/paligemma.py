@@ -447,6 +447,22 @@ PRESETS = {
     ),
 }
 
+# LeRobot's smallest pi0/pi05 (``paligemma_variant=gemma_300m``) as sizes: its own classes cannot build it,
+# because `PaliGemmaWithExpertModel` fixes SigLIP's projection at 2048 whatever the variant's width (1024).
+SMALL = PaliGemmaSizes(
+    width=1024,
+    depth=18,
+    mlp_dim=4096,
+    head_dim=256,
+    expert_width=1024,
+    expert_mlp_dim=4096,
+    vision_width=1152,
+    vision_depth=27,
+    vision_mlp_dim=4304,
+    vision_heads=16,
+    patch_size=14,
+)
+
 
 def write_tiny_checkpoint(
     policy_class: type,
@@ -460,9 +476,12 @@ def write_tiny_checkpoint(
     """Writes a PI0/PI05 checkpoint with `save_pretrained` of the policy class, and a local tokenizer.
 
     ``tiny``: `PaliGemmaSizes()` (about 0.3M parameters, 16 image tokens per camera at 64x64), weights
-    included; ``cpu``: `PRESETS["cpu"]`, for benchmarks. ``base``: LeRobot's default config (gemma_2b + gemma_300m, SigLIP So400m at 224), config
-    only: 3B random float32 weights would be 13 GB of noise; FuSe builds them with
-    ``load_backbone_weights=false``, and the published ``lerobot/pi0_base`` holds the real ones.
+    included; ``cpu``: `PRESETS["cpu"]`, for benchmarks. The two LeRobot sizes are config only (random
+    float32 weights would be gigabytes of noise; FuSe builds them with ``load_backbone_weights=false``):
+    ``small`` is `SMALL` (LeRobot's ``paligemma_variant=gemma_300m`` beside the gemma_300m expert, SigLIP
+    So400m at 224, with this tokenizer's 1024-token vocabulary: about 1B parameters), written with its
+    sizes file; ``base`` is LeRobot's default and the published size (gemma_2b + gemma_300m, about 3.5B;
+    ``lerobot/pi0_base`` holds the real weights).
     """
 
     from lerobot_fuse.backbones.tiny_backbone import build_tokenizer, tiny_policy_features
@@ -471,8 +490,8 @@ def write_tiny_checkpoint(
     out_dir.mkdir(parents=True, exist_ok=True)
     tokenizer = build_tokenizer(1024)
     tokenizer.save_pretrained(out_dir / TOKENIZER_SUBDIR)
-    if size not in (*PRESETS, "base"):
-        raise ValueError(f"--size for pi0/pi05 must be one of {[*PRESETS, 'base']}, found {size!r}")
+    if size not in (*PRESETS, "small", "base"):
+        raise ValueError(f"--size for pi0/pi05 must be one of {[*PRESETS, 'small', 'base']}, found {size!r}")
     sizes, resolution = PRESETS.get(size, (None, 224))
     features, outputs = tiny_policy_features(cameras, resolution, state_dim)
     values = dict(
@@ -481,6 +500,10 @@ def write_tiny_checkpoint(
         device="cpu",
         push_to_hub=False,
     )
+    if size == "small":
+        config_class(**values, paligemma_variant="gemma_300m").save_pretrained(out_dir)
+        dataclasses.replace(SMALL, vocab_size=len(tokenizer)).save(out_dir)
+        return out_dir
     if size == "base":
         config_class(**values).save_pretrained(out_dir)
         return out_dir

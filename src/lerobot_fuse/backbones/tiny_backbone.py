@@ -273,7 +273,7 @@ def make_tiny_backbone(
         state_dim: Size of its ``observation.state``. With the cameras, these make the checkpoint a
             complete LeRobot policy for a data set of that shape: `lerobot-train --policy.path=DIR`
             finetunes it (its processors are saved too; the data set's statistics replace theirs).
-        backbone: "smolvla", "pi0"/"pi05" (sizes "tiny" and "base"; see
+        backbone: "smolvla", "pi0"/"pi05" (sizes "tiny", "cpu", "small" and "base"; see
             `lerobot_fuse.backbones.paligemma.write_tiny_checkpoint`) or "multi_task_dit" (sizes "tiny"
             and "base").
 
@@ -332,11 +332,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--backbone", choices=BACKBONE_CHOICES, default="smolvla")
     parser.add_argument(
         "--size",
-        choices=sorted(SIZES),
+        choices=["tiny", "cpu", "small", "base"],
         default="tiny",
         help="tiny (tests), cpu (the reproduction's; SmolVLA: 64 image tokens per camera, a new 4-action "
-        "chunk every step) or base (published architecture; pi0/pi05 config only; multi_task_dit: "
-        "LeRobot's default DiT over CLIP ViT-B/16, about 200M parameters); multi_task_dit has no cpu size",
+        "chunk every step), small (pi0/pi05 only: LeRobot's gemma_300m variant, config only) or base "
+        "(published architecture; pi0/pi05 config only; multi_task_dit: LeRobot's default DiT over CLIP "
+        "ViT-B/16, about 200M parameters); multi_task_dit has no cpu size",
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
