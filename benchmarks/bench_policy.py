@@ -453,7 +453,9 @@ def run(
                 before = sampler.peak
                 step = train_step_time(policy, batches[kind], optimizers[kind], device) if train else None
                 act = act_time(policy, observations[kind], device)
-            if shared:  # in-process: the policies share their weights, so no child builds its own
+            # In-process, since the policies share their weights (no child builds its own); after the
+            # warm-up, which allocates the optimizer state for whichever variant happens to run first.
+            if shared and rep:
                 rss[name] = max(rss.get(name, 0.0), (sampler.peak - before) / 2**20)
             if rep:
                 for what, measured in (("train", step), ("act", act)):
@@ -476,8 +478,10 @@ def run(
 
     def row(measure: str, values: dict[str, float], digits: int) -> str:
         base = values["bare"]
+        # No ratio to a baseline that rounds to zero (an in-process RSS growth can be 0 MiB).
         cells = [f"{base:.{digits}f}"] + [
-            f"{values[name]:.{digits}f} ({values[name] / base:.2f}x)" for name in names[1:]
+            f"{values[name]:.{digits}f}" + (f" ({values[name] / base:.2f}x)" if round(base, digits) else "")
+            for name in names[1:]
         ]
         return f"| {backbone_type} {size} | {encoders} | {measure} | " + " | ".join(cells) + " |"
 
