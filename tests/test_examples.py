@@ -208,3 +208,30 @@ def test_bag_contrastive_match_takes_the_first_two_frames_of_each_contact(tmp_pa
     assert example.roc_auc(torch.ones(4), torch.tensor([True, False, True, False])) == 0.5
     with pytest.raises(FileNotFoundError, match=str(tmp_path)):
         example.recorded_states(tmp_path)
+
+
+def test_bag_match_summary_totals_the_scene_seeds_and_compares_with_the_first_policy(tmp_path, capsys):
+    example = load_example("bag_match_summary")
+
+    def write_eval(name: str, successes: list[bool]) -> None:
+        directory = tmp_path / "eval" / name
+        directory.mkdir(parents=True)
+        metrics = {"successes": successes, "max_rewards": [1.0 if s else 0.0 for s in successes]}
+        (directory / "eval_info.json").write_text(json.dumps({"per_task": [{"metrics": metrics}]}))
+
+    write_eval("fuse_seed1000", [True] * 3 + [False])
+    write_eval("fuse_seed2000", [True] * 4)
+    write_eval("vision_seed1000", [True] + [False] * 3)
+    write_eval("vision_seed2000", [False] * 4)
+    assert example.main([str(tmp_path), "--policies", "fuse", "vision"]) == 0
+    table = capsys.readouterr().out
+    assert "| 1000: 3/4, 2000: 4/4 | 8 | 7/8 = 87.5% [53, 98] | - |" in table
+    # 7 of 8 against 1 of 8: Fisher's two-sided p = 2 * (8 * 8 + 1) / C(16, 8) = 130 / 12870.
+    saved = json.loads((tmp_path / "bag_match.json").read_text())
+    assert saved["vision"]["success"] == 1 and saved["vision"]["p_against_first"] == pytest.approx(
+        130 / 12870
+    )
+    assert "| 1000: 1/4, 2000: 0/4 | 8 | 1/8 = 12.5% [2, 47] | 0.01 |" in table
+    assert (tmp_path / "bag_match.png").stat().st_size > 0
+    with pytest.raises(FileNotFoundError, match="no evaluation of policy 'fuse_masked'"):
+        example.main([str(tmp_path), "--policies", "fuse", "fuse_masked"])

@@ -13,7 +13,13 @@ import pytest
 
 from lerobot_fuse.recipes.evaluation import two_stage_summary
 from lerobot_fuse.recipes.reproduce import CONDITIONS, EVAL_SETTINGS, TRAIN_TASKS, reproduce
-from lerobot_fuse.recipes.results import collect, episode_outcomes, wilson_interval, write_markdown
+from lerobot_fuse.recipes.results import (
+    collect,
+    episode_outcomes,
+    fisher_exact_p,
+    wilson_interval,
+    write_markdown,
+)
 from lerobot_fuse.recipes.stages import STAGE_NAMES
 from lerobot_fuse.sensor_files import SensorFiles
 
@@ -137,6 +143,17 @@ def test_rerun_skips_finished_stages_and_resumes_unfinished_ones(tiny_run):
     assert (tiny_run / "results.md").is_file()
     with pytest.raises(RuntimeError, match="holds a --scale tiny run"):
         reproduce("small", tiny_run)
+
+
+def test_fisher_exact_p_matches_the_textbook_values():
+    # Fisher's tea-tasting table (3 of 4 against 1 of 4): two-sided p = 34/70.
+    assert fisher_exact_p(3, 4, 1, 4) == pytest.approx(34 / 70)
+    assert fisher_exact_p(1, 4, 3, 4) == pytest.approx(34 / 70)
+    assert fisher_exact_p(5, 10, 5, 10) == pytest.approx(1.0)
+    # 10 of 10 against 0 of 10: only the observed table and its mirror are as unlikely, 2 / C(20, 10).
+    assert fisher_exact_p(10, 10, 0, 10) == pytest.approx(2 / 184756)
+    with pytest.raises(ValueError, match="successes_b must be within 0..n_b, found 5 of 4"):
+        fisher_exact_p(1, 4, 5, 4)
 
 
 def test_wilson_interval_matches_the_textbook_values():

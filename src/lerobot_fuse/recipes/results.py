@@ -29,6 +29,26 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def fisher_exact_p(successes_a: int, n_a: int, successes_b: int, n_b: int) -> float:
+    """Two-sided p-value of Fisher's exact test that two success rates are equal.
+
+    Sums the hypergeometric probabilities of every table with the observed margins that is no more likely
+    than the observed one (the usual two-sided rule, as `scipy.stats.fisher_exact`).
+    """
+    for name, k, n in (("a", successes_a, n_a), ("b", successes_b, n_b)):
+        if not 0 <= k <= n:
+            raise ValueError(f"successes_{name} must be within 0..n_{name}, found {k} of {n}")
+    total = successes_a + successes_b
+
+    def probability(k: int) -> float:
+        return math.comb(n_a, k) * math.comb(n_b, total - k) / math.comb(n_a + n_b, total)
+
+    observed = probability(successes_a)
+    tables = range(max(0, total - n_b), min(total, n_a) + 1)
+    # The relative tolerance keeps tables that tie with the observed one despite rounding.
+    return min(1.0, sum(p for p in map(probability, tables) if p <= observed * (1 + 1e-9)))
+
+
 def episode_outcomes(eval_info: dict) -> tuple[int, int, int]:
     """(n, successes, partial-only successes) of a LeRobot eval info from a `fuse_sim` evaluation.
 
