@@ -51,8 +51,8 @@ COMMON=(--policy.push_to_hub=false --policy.device=cpu --policy.scheduler_decay_
 # train NAME DATA SEED START...: one stage of $STEPS steps from START (backbone flags or --policy.path=CKPT).
 train() {
     local name=$1 data=$2 seed=$3; shift 3
-    stage "train_$name" "$OUT/runs/$name" lerobot-train "$@" "${COMMON[@]}" --dataset.repo_id="fuse_sim/$name" \
-        --dataset.root="$data" --seed="$seed" --output_dir="$OUT/runs/$name"
+    stage "train_$name" "$OUT/runs/$name" lerobot-train "$@" "${COMMON[@]}" \
+        --dataset.repo_id="fuse_sim/$name" --dataset.root="$data" --seed="$seed" --output_dir="$OUT/runs/$name"
 }
 
 # evaluate NAME POLICY_NAME EVAL_FLAGS...: replanning at every step, EVAL_EPISODES new scenes per seed.
