@@ -1,4 +1,4 @@
-"""bfloat16 against float32 matmuls on this machine: why `bench_policy.py` builds pi0/pi05 ``small`` in float32.
+"""bfloat16 against float32 matmuls on this machine: why `bench_policy.py` builds pi0/pi05 small in float32.
 
 LeRobot builds pi0/pi05 in bfloat16 by default (`dtype="bfloat16"`). On a CPU without AVX-512 BF16 or AMX,
 torch has no native bfloat16 matmul kernel and a bfloat16 step can be far slower than a float32 one. This

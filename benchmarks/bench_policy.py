@@ -35,9 +35,9 @@ Usage:
 LeRobot's own config and classes, random init, no download); `--sizes small` is LeRobot's smallest
 (`paligemma_variant=gemma_300m`), handled the same way. One float32 copy of the base weights is about
 13 GB, so each is built once (base in bfloat16, LeRobot's `dtype="bfloat16"`: SigLIP and the norms stay
-float32; small in float32) and both policies use that one module: FuSe is built around it and the bare LeRobot policy is
-constructed on the meta device and handed FuSe's core (`build_shared_base`). Train steps there only with
-`--base-train`, and then with the PaliGemma trunk frozen for both (`train_vlm=false`,
+float32; small in float32) and both policies use that one module: FuSe is built around it and the bare
+LeRobot policy is constructed on the meta device and handed FuSe's core (`build_shared_base`). Train
+steps there only with `--base-train`, and then with the PaliGemma trunk frozen for both (`train_vlm=false`,
 `train_expert_only=true`: AdamW over 3B parameters does not fit in 24 GiB); memory is the process's peak
 resident size around each step (`--no-memory` is implied).
 
@@ -229,8 +229,8 @@ def build_shared_base(backbone: Path, backbone_type: str, encoders: str, device:
     base = PreTrainedConfig.from_pretrained(backbone)
     inputs, outputs = _features(image_side(base))
     torch.manual_seed(0)
-    # LeRobot builds the model in float32 and then casts it (13 GB at this size before the cast): with
-    # bfloat16 as the default dtype its parameters are created in bfloat16 directly.
+    # LeRobot builds the model in float32 and then casts it (13 GB at the base size before the cast): with
+    # the config's dtype as the default dtype its parameters are created in that dtype directly.
     default_dtype = torch.get_default_dtype()
     torch.set_default_dtype(getattr(torch, base.dtype))
     try:
@@ -408,8 +408,8 @@ def run(
 
         backbone_spec(backbone_type).adapter_class()  # imports (registers) LeRobot's config class
         config = PreTrainedConfig.from_pretrained(backbone)
-        # bfloat16 only where float32 does not fit: this CPU (AVX2, no AVX-512 BF16) runs bfloat16 matmuls
-        # several times slower than float32 ones.
+        # bfloat16 only where float32 does not fit: on a CPU without native bfloat16 matmuls (AVX2 here)
+        # they run 46-246x slower than float32 ones (benchmarks/bench_matmul_dtype.py).
         dtype = "bfloat16" if size == "base" else "float32"
         if config.dtype != dtype:
             config.dtype = dtype

@@ -52,7 +52,8 @@ def summary_table(results: dict[str, dict]) -> str:
     for policy, r in results.items():
         seeds = ", ".join(f"{seed}: {v['success']}/{v['n']}" for seed, v in r["per_seed"].items())
         low, high = r["interval"]
-        rate = f"{r['success']}/{r['n']} = {100 * r['success'] / r['n']:.1f}% [{100 * low:.0f}, {100 * high:.0f}]"
+        share = 100 * r["success"] / r["n"]
+        rate = f"{r['success']}/{r['n']} = {share:.1f}% [{100 * low:.0f}, {100 * high:.0f}]"
         p = "-" if policy == first else f"{r['p_against_first']:.2g}"
         lines.append(f"| {LABELS.get(policy, policy)} | {seeds} | {r['n']} | {rate} | {p} |")
     return "\n".join(lines)
