@@ -77,10 +77,11 @@ def test_every_stage_ran_and_left_its_outputs(tiny_run):
             info = json.loads((tiny_run / f"eval/{condition}/{setting}/eval_info.json").read_text())
             assert episode_outcomes(info)[0] == 1
     commands = (tiny_run / "commands.sh").read_text().splitlines()
-    assert sum(line.startswith("lerobot-eval ") for line in commands) == len(CONDITIONS) * len(EVAL_SETTINGS)
-    assert sum(line.startswith("lerobot-train ") for line in commands) == 2 + len(CONDITIONS)
-    # Every evaluation replans at each step (the scale's eval_action_steps).
+    bag_evals = 3  # FuSe, FuSe masked and vision-only on one scene seed each
     evals = [line for line in commands if line.startswith("lerobot-eval ")]
+    assert len(evals) == len(CONDITIONS) * len(EVAL_SETTINGS) + bag_evals
+    assert sum(line.startswith("lerobot-train ") for line in commands) == 2 + len(CONDITIONS) + 4
+    # Every evaluation replans at each step (the scale's eval_action_steps).
     assert all("--policy.n_action_steps=1" in line for line in evals)
     # The pretraining and the DAgger round finetune the grounded backbone (VLM frozen) rather than
     # building SmolVLA anew; the round trains on the vision demonstrations plus its takeovers.
@@ -103,6 +104,60 @@ def test_every_stage_ran_and_left_its_outputs(tiny_run):
     describe = json.loads((tiny_run / "describe/fuse.json").read_text())
     assert describe["records"] and all(r["target"] for r in describe["records"])
     assert sum(v["n"] for v in describe["per_combination"].values()) == len(describe["records"])
+
+
+def test_bag_comparison_trains_both_policies_in_two_stages_and_scores_them(tiny_run):
+    bag = tiny_run / "bag"
+
+    def saved(name: str) -> tuple[dict, dict]:
+        folder = bag / f"train/{name}/checkpoints/last/pretrained_model"
+        return (
+            json.loads((folder / "config.json").read_text()),
+            json.loads((folder / "train_config.json").read_text()),
+        )
+
+    fuse_a, fuse, vision_a, vision = (saved(n) for n in ("fuse_a", "fuse", "vision_a", "vision"))
+    # FuSe with the generative match token on the random backbone, then trained on with the next seed.
+    assert fuse_a[0]["type"] == fuse[0]["type"] == "fuse"
+    assert fuse[0]["match_token"] and fuse[0]["match_source"] == "generative" and not fuse[0]["train_vlm"]
+    assert fuse[0]["auxiliary_pass_layout"] == "shared_cameras"
+    assert fuse_a[0]["backbone_path"] == str(bag / "backbone")
+    assert (fuse_a[1]["seed"], fuse[1]["seed"]) == (1000, 1001)
+    assert fuse[1]["policy"]["pretrained_path"] == str(bag / "train/fuse_a/checkpoints/last/pretrained_model")
+    # Vision-only SmolVLA from the same backbone's checkpoint, VLM frozen, on the same scenes without
+    # touch and sound.
+    assert vision[0]["type"] == "smolvla" and vision[0]["train_expert_only"]
+    assert vision_a[1]["policy"]["pretrained_path"] == str(bag / "backbone")
+    assert vision[1]["policy"]["pretrained_path"] == str(
+        bag / "train/vision_a/checkpoints/last/pretrained_model"
+    )
+    assert "observation.tactile.left" in fuse[0]["sensor_features"]
+    assert not any("tactile" in k or "audio" in k for k in vision[0]["input_features"])
+    episodes = {
+        kind: json.loads((bag / f"data/{kind}/meta/info.json").read_text())["total_frames"]
+        for kind in ("fuse", "vision")
+    }
+    assert episodes["fuse"] == episodes["vision"]  # same seeds: the same expert episodes
+    # The masked evaluation names the absent sensors optional (a cached unmasked policy would fail).
+    commands = (tiny_run / "commands.sh").read_text().splitlines()
+    masked = [line for line in commands if "fuse_masked_seed1000" in line]
+    assert len(masked) == 1 and "--env.sensors=vision" in masked[0] and "optional_sensors" in masked[0]
+    results = json.loads((tiny_run / "results.json").read_text())["bag"]
+    assert set(results["policies"]) == {"fuse", "vision", "fuse_masked"}
+    for name, r in results["policies"].items():
+        info = json.loads((bag / f"eval/{name}_seed1000/eval_info.json").read_text())
+        assert (r["n"], r["success"]) == episode_outcomes(info)[:2] and r["n"] == 1
+    assert {"train_fuse_a", "train_vision", "eval_fuse_masked_seed1000"} <= set(results["job_seconds"])
+    text = (tiny_run / "results.md").read_text()
+    assert "## Bag: FuSe against vision-only" in text and "| FuSe, touch and sound masked | 1000: " in text
+    assert (bag / "bag_match.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_scale_refuses_stages_it_does_not_run(tmp_path):
+    with pytest.raises(
+        RuntimeError, match=r"--scale small runs the stages \['record_bag', .*found \['pretrain'\]"
+    ):
+        reproduce("small", tmp_path, stages=["pretrain"])
 
 
 def test_results_tables_are_well_formed(tiny_run):

@@ -6,7 +6,7 @@ import argparse
 import logging
 import sys
 
-SCALES = ("tiny", "small", "paper")
+SCALES = ("tiny", "small", "cpu", "paper")
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -66,7 +66,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     reproduce.add_argument(
-        "--scale", choices=SCALES, required=True, help="tiny: smoke test; small: 2-core CPU"
+        "--scale",
+        choices=SCALES,
+        required=True,
+        help="tiny: smoke test; small: the bag comparison on 2 CPU cores; cpu: every experiment on a CPU",
     )
     reproduce.add_argument("--out", required=True, help="output folder (reused by reruns)")
     reproduce.add_argument(

@@ -1,6 +1,7 @@
-"""`lerobot-fuse reproduce --scale tiny|small|paper --out DIR`: the paper's experiments in `fuse_sim`.
+"""`lerobot-fuse reproduce --scale tiny|small|cpu|paper --out DIR`: the paper's experiments in `fuse_sim`.
 
-Stages (each writes `DIR/.done/<stage>` when finished; a rerun skips finished stages, and inside the
+Each scale runs its `Scale.stages`, then the report: `--scale small` the bag comparison alone (stages 6),
+`cpu` and `tiny` every stage, `paper` stages 1-5. Stages (each writes `DIR/.done/<stage>` when finished; a rerun skips finished stages, and inside the
 long stages every finished training run or evaluation is kept):
 
 1. ``record_vision``: vision-only expert demonstrations of the training tasks (tabletop, bag, buttons);
@@ -17,7 +18,10 @@ long stages every finished training run or evaluation is kept):
    tasks with their single prompt (zero-shot: no compositional demonstrations are recorded);
    ``two_stage``: the multi-step task driven by `describe` (see `lerobot_fuse.recipes.evaluation`).
 4. ``describe``: exact-match score of generated descriptions per sensor combination.
-5. ``report``: `DIR/results.md`, `DIR/results.json`, `DIR/results.png`.
+5. ``report``: `DIR/results.md`, `DIR/results.json`, `DIR/results.png` (runs last, after stages 6).
+6. ``record_bag``, ``train_bag``, ``evaluate_bag``: FuSe with the generative match token against
+   vision-only SmolVLA on the bag alone (docs/reproduce.md B67-B71), from one random backbone and the same
+   demonstrations, each trained in two stages and scored on new scenes; everything under ``DIR/bag``.
 """
 
 from __future__ import annotations
@@ -68,6 +72,8 @@ SEEDS = {
     "eval": 1000,
     "two_stage": 5000,
     "dagger": 300_000,  # round r records seeds 300000 + 10000 (r - 1) onwards
+    "bag": 100_000,  # the bag comparison's demonstrations (B28's seeds)
+    "bag_train": 1000,  # the bag policies' first stage (the second: + 1), as B67-B69
 }
 
 
@@ -112,7 +118,7 @@ class Run:
             f"output_dir={output_dir}",
             f"save_freq={steps}",
             f"log_freq={max(1, min(50, steps // 10))}",
-            "num_workers=0",
+            f"num_workers={s.num_workers}",
             "policy.device=cpu" if s.name != "paper" else "policy.device=cuda",
             f"policy.scheduler_warmup_steps={min(s.warmup_steps, max(1, steps // 10))}",
             f"policy.optimizer_lr={s.lr}",
@@ -176,26 +182,37 @@ def stage_record_vision(run: Run) -> None:
     _merge(parts, "fuse_sim/vision", run.data("vision"), with_language=False)
 
 
-def _make_backbone(run: Run) -> None:
+def _make_backbone(run: Run, path: Path | None = None, grounding_steps: int | None = None) -> None:
     """`make-tiny-backbone` of the scale's size with the simulator's features, grounded if asked.
+
+    Args:
+        run: The run (its scale gives the size and seed).
+        path: Where to write it (default: the run's ``backbone``).
+        grounding_steps: VLM grounding steps (default: the scale's; 0: random weights).
 
     A backbone without its completion marker (an interrupted grounding) is rebuilt.
     """
     from lerobot_fuse.backbones.tiny_backbone import GROUNDING_RESULT, make_tiny_backbone
     from lerobot_fuse.sim.env import STATE_DIM
 
-    marker = run.backbone / ".complete"
+    path = run.backbone if path is None else path
+    steps = run.scale.grounding_steps if grounding_steps is None else grounding_steps
+    marker = path / ".complete"
     if marker.is_file():
         return
-    shutil.rmtree(run.backbone, ignore_errors=True)
+    shutil.rmtree(path, ignore_errors=True)
     make_tiny_backbone(
-        run.backbone, size=run.scale.backbone, cameras=("primary", "wrist"), state_dim=STATE_DIM
+        path,
+        size=run.scale.backbone,
+        seed=run.scale.backbone_seed,
+        cameras=("primary", "wrist"),
+        state_dim=STATE_DIM,
     )
-    if run.scale.grounding_steps:
+    if steps:
         from lerobot_fuse.vlm_grounding import pretrain_grounding
 
-        result = pretrain_grounding(run.backbone, steps=run.scale.grounding_steps)
-        (run.backbone / GROUNDING_RESULT).write_text(json.dumps(result, indent=2))
+        result = pretrain_grounding(path, steps=steps)
+        (path / GROUNDING_RESULT).write_text(json.dumps(result, indent=2))
     marker.write_text("")
 
 
@@ -369,29 +386,209 @@ def stage_describe(run: Run) -> None:
             score_describe(run.checkpoint(condition), run.data("describe"), "fuse_sim/describe", out=out)
 
 
+# --- the bag comparison (BAG_STAGES) ------------------------------------------------------------------
+# Each bag policy: name -> (data set, first stage's recipe overrides). The second stage (`name` without
+# "_a") trains the first's checkpoint on with the next seed (`experiment=continue`).
+BAG_POLICIES = ("fuse", "vision")
+BAG_SEARCH = "in_order"  # the expert feels the pockets left to right, so a policy can learn one order
+
+
+def _bag(run: Run) -> Path:
+    return run.out / "bag"
+
+
+def _bag_checkpoint(run: Run, name: str) -> Path:
+    return _bag(run) / "train" / name / "checkpoints" / "last" / "pretrained_model"
+
+
+def _add_job_seconds(run: Run, job: str, seconds: float) -> None:
+    """Adds a finished job's wall time to ``bag/job_seconds.json`` (so resumed runs add up)."""
+    path = _bag(run) / "job_seconds.json"
+    timings = json.loads(path.read_text()) if path.is_file() else {}
+    timings[job] = round(seconds, 1)
+    path.write_text(json.dumps(timings, indent=2))
+
+
+def stage_record_bag(run: Run) -> None:
+    """A random backbone (no grounding) and the bag's demonstrations, with and without touch and sound.
+
+    Both recordings use the same seeds, so the same scenes and expert moves; an existing complete one is
+    kept.
+    """
+    from lerobot_fuse.sim.recorder import record_dataset
+
+    s = run.scale
+    start = time.perf_counter()
+    _make_backbone(run, _bag(run) / "backbone", grounding_steps=0)
+    _add_job_seconds(run, "backbone", time.perf_counter() - start)
+    for policy in BAG_POLICIES:
+        root = _bag(run) / "data" / policy
+        if (root / ".complete").is_file():
+            continue
+        shutil.rmtree(root, ignore_errors=True)
+        start = time.perf_counter()
+        record_dataset(
+            "bag",
+            s.bag_episodes,
+            root,
+            repo_id=f"fuse_sim/bag_{policy}",
+            vision_only=policy == "vision",
+            seed=SEEDS["bag"],
+            progress=False,
+            bag_search=BAG_SEARCH,
+            camera_height=s.camera_size,
+            camera_width=s.camera_size,
+        )
+        (root / ".complete").write_text("")
+        _add_job_seconds(run, f"record_{policy}", time.perf_counter() - start)
+
+
+def bag_train_overrides(run: Run, name: str) -> list[str]:
+    """The recipe overrides of one bag training stage (`fuse_a`, `fuse`, `vision_a` or `vision`)."""
+    s = run.scale
+    policy, first = name.removesuffix("_a"), name.endswith("_a")
+    seed = SEEDS["bag_train"] + (0 if first else 1)
+    if not first:
+        overrides = ["experiment=continue", f"recipe.backbone.path={_bag_checkpoint(run, policy + '_a')}"]
+    elif policy == "fuse":
+        overrides = [
+            "experiment=bag_match",
+            f"backbone={s.backbone}",
+            f"recipe.backbone.path={_bag(run) / 'backbone'}",
+            f"policy.auxiliary_pass_layout={s.bag_fuse_layout}",
+        ]
+    else:
+        # B69's SmolVLA: the backbone's checkpoint trained with its VLM frozen, the action expert learning.
+        overrides = [
+            "experiment=pretrain_grounded",
+            f"backbone={s.backbone}",
+            f"recipe.backbone.path={_bag(run) / 'backbone'}",
+        ]
+    data = _bag(run) / "data" / policy
+    overrides += [f"dataset.repo_id=fuse_sim/bag_{policy}", f"dataset.root={data}", f"seed={seed}"]
+    return overrides + run.common_train_overrides(s.bag_stage_steps, _bag(run) / "train" / name)
+
+
+def stage_train_bag(run: Run) -> None:
+    """FuSe with the match token and vision-only SmolVLA, two stages each; trained stages are kept."""
+    from lerobot_fuse.recipes.runners import run_train
+
+    for name in ("fuse_a", "fuse", "vision_a", "vision"):
+        if (_bag_checkpoint(run, name) / "config.json").is_file():
+            logger.info("train_bag: %s already trained, skipped", name)
+            continue
+        output = _bag(run) / "train" / name
+        if output.exists():
+            shutil.rmtree(output)
+        start = time.perf_counter()
+        run_train(bag_train_overrides(run, name), run.config_dir, run.commands)
+        _add_job_seconds(run, f"train_{name}", time.perf_counter() - start)
+        logger.info("train_bag: %s took %.0f s", name, time.perf_counter() - start)
+
+
+def stage_evaluate_bag(run: Run) -> None:
+    """`lerobot-eval` of both policies on new bag scenes, replanning at every step; FuSe also masked."""
+    from lerobot_fuse.recipes.runners import eval_args, run_eval
+
+    s = run.scale
+    jobs = [("fuse", "fuse", {}, s.bag_eval_seeds)]
+    masked = {"sensors": "vision"}  # FuSe reads the absent sensors as masked (optional_sensors below)
+    jobs.append(("fuse_masked", "fuse", masked, s.bag_masked_eval_seeds))
+    jobs.append(("vision", "vision", {"sensors": "vision"}, s.bag_eval_seeds))
+    cache: dict = {}
+    for name, policy, env_options, seeds in jobs:
+        for seed in seeds:
+            output = _bag(run) / "eval" / f"{name}_seed{seed}"
+            if (output / "eval_info.json").is_file():
+                continue
+            shutil.rmtree(output, ignore_errors=True)
+            env = dict(task="bag", camera_height=s.camera_size, camera_width=s.camera_size, **env_options)
+            if s.episode_length:
+                env["episode_length"] = s.episode_length
+            args = eval_args(
+                _bag_checkpoint(run, policy),
+                env,
+                s.eval_episodes,
+                s.eval_batch_size,
+                output,
+                seed=seed,
+                n_action_steps=s.eval_action_steps or None,
+            )
+            if name == "fuse_masked":
+                args.append('--policy.optional_sensors=["tactile","audio"]')
+            start = time.perf_counter()
+            run_eval(args, videos=s.videos, commands_file=run.commands, policy_cache=cache)
+            _add_job_seconds(run, f"eval_{name}_seed{seed}", time.perf_counter() - start)
+
+
+def _bag_report(run: Run) -> tuple[dict, str]:
+    """The bag comparison's results and its Markdown section; writes ``bag/bag_match.{json,png}``."""
+    from lerobot_fuse.recipes.bag_match import compare, summary_table, write_plot
+
+    results = compare(_bag(run), ["fuse", "vision", "fuse_masked"])
+    path = _bag(run) / "job_seconds.json"
+    seconds = json.loads(path.read_text()) if path.is_file() else {}
+    (_bag(run) / "bag_match.json").write_text(json.dumps(results, indent=2))
+    s = run.scale
+    write_plot(results, _bag(run) / "bag_match.png", f"fuse_sim bag, --scale {s.name}")
+    fuse, vision = results["fuse"], results["vision"]
+    gap = 100 * (fuse["success"] / fuse["n"] - vision["success"] / vision["n"])
+    text = "\n".join(
+        [
+            "## Bag: FuSe against vision-only (the task sight cannot solve)",
+            "",
+            f"One random `{s.backbone}` backbone; {s.bag_episodes} in-order demonstrations recorded with touch "
+            f"and sound (FuSe + generative match token, `auxiliary_pass_layout={s.bag_fuse_layout}`) and "
+            f"`--vision-only` (SmolVLA, VLM frozen); each trained {s.bag_stage_steps} + {s.bag_stage_steps} "
+            f"steps at batch {s.batch_size}; `lerobot-eval` replanning every step on new scenes "
+            f"({s.eval_episodes} per scene seed). The paper's claim: FuSe >= vision-only + 20 points.",
+            "",
+            summary_table(results),
+            "",
+            f"FuSe - vision-only: {gap:+.1f} points (p = {vision['p_against_first']:.2g}). Job wall times (s): "
+            + (", ".join(f"{k} {v:.0f}" for k, v in seconds.items()) or "n/a")
+            + f"; total {sum(seconds.values()):.0f} s.",
+        ]
+    )
+    return {"policies": results, "job_seconds": seconds}, text
+
+
 def stage_report(run: Run) -> None:
     from lerobot_fuse.recipes.results import collect, write_markdown, write_plot
 
+    s = run.scale
     results = collect(run.out, EVAL_SETTINGS, list(CONDITIONS))
     timings = {}
     for stage in STAGE_NAMES:
         marker = run.done_dir / stage
         if marker.is_file():
             timings[stage] = json.loads(marker.read_text())["seconds"]
-    results["scale"] = run.scale.__dict__
+    results["scale"] = s.__dict__
     results["stage_seconds"] = timings
+    bag_text = ""
+    if "evaluate_bag" in s.stages:
+        results["bag"], bag_text = _bag_report(run)
     (run.out / "results.json").write_text(json.dumps(results, indent=2))
-    s = run.scale
+    wall = (
+        f"Stage wall times (s): {', '.join(f'{k} {v:.0f}' for k, v in timings.items()) or 'n/a'} (each is "
+        "the time of the invocation that finished the stage: a resumed stage counts only the part done "
+        "after resuming)."
+    )
+    path = run.out / "results.md"
+    if "evaluate" not in s.stages:
+        path.write_text(f"# lerobot-fuse reproduce --scale {s.name}\n\n{wall}\n\n{bag_text}\n")
+        shutil.copyfile(_bag(run) / "bag_match.png", run.out / "results.png")
+        return
     header = (
         f"# lerobot-fuse reproduce --scale {s.name}\n\n"
         f"fuse_sim; {s.vision_episodes} vision-only and {s.multi_episodes} multisensory demonstrations per "
         f"training task ({', '.join(TRAIN_TASKS)}); pretraining {s.pretrain_steps} steps, finetuning "
         f"{s.train_steps} steps at batch {s.batch_size}; {s.eval_episodes} evaluation episodes per task and "
-        f"condition. Stage wall times (s): {', '.join(f'{k} {v:.0f}' for k, v in timings.items()) or 'n/a'} "
-        "(each is the time of the invocation that finished the stage: a resumed stage counts only the "
-        "part done after resuming)."
+        f"condition. {wall}"
     )
-    write_markdown(results, EVAL_SETTINGS, run.out / "results.md", header)
+    write_markdown(results, EVAL_SETTINGS, path, header)
+    if bag_text:
+        path.write_text(path.read_text() + "\n" + bag_text + "\n")
     if not write_plot(results, EVAL_SETTINGS, run.out / "results.png", f"fuse_sim, --scale {s.name}"):
         logger.warning("matplotlib is not installed: no results.png")
 
@@ -405,6 +602,9 @@ STAGES = {
     "evaluate": stage_evaluate,
     "two_stage": stage_two_stage,
     "describe": stage_describe,
+    "record_bag": stage_record_bag,
+    "train_bag": stage_train_bag,
+    "evaluate_bag": stage_evaluate_bag,
     "report": stage_report,
 }
 assert tuple(STAGES) == STAGE_NAMES
@@ -420,9 +620,10 @@ def reproduce(
     """Runs the reproduction stages in order, skipping those already done.
 
     Args:
-        scale: "tiny", "small" or "paper" (see `lerobot_fuse.recipes.scales`).
+        scale: "tiny", "small", "cpu" or "paper" (see `lerobot_fuse.recipes.scales`).
         out: Output folder; a rerun with the same folder resumes.
-        stages: Run only these (default: all). The report is always rewritten when it is among them.
+        stages: Run only these (default: the scale's `stages` and the report), each one of the scale's.
+            The report is always rewritten when it is among them.
         force: Rerun the chosen stages even when marked done.
         config_dir: The recipes folder.
 
@@ -438,10 +639,11 @@ def reproduce(
         found = json.loads(marker.read_text())["name"]
         raise ReproduceError(f"--out {run.out} holds a --scale {found} run; found --scale {scale}")
     marker.write_text(json.dumps(run.scale.__dict__))
-    chosen = list(stages) if stages else list(STAGE_NAMES)
-    unknown = [s for s in chosen if s not in STAGES]
+    planned = [*run.scale.stages, "report"]
+    chosen = list(stages) if stages else planned
+    unknown = [s for s in chosen if s not in planned]
     if unknown:
-        raise ReproduceError(f"--stages: expected names from {list(STAGE_NAMES)}, found {unknown}")
+        raise ReproduceError(f"--stages: --scale {scale} runs the stages {planned}, found {unknown}")
     status = {}
     for stage in STAGE_NAMES:
         if stage not in chosen:

@@ -89,7 +89,8 @@ def run_eval(
     `eval_main` are taken with LeRobot's own functions (`make_env`, `make_policy`,
     `make_pre_post_processors`, `make_env_pre_post_processors`, `eval_policy_all`); the one difference
     is that only `videos` episodes are rendered (`eval_main` always renders 10). With `policy_cache`,
-    the policy and its processors built for a checkpoint are reused by later evaluations of it.
+    the policy and its processors built for a checkpoint are reused by later evaluations of it with
+    the same ``--policy.*`` arguments.
 
     Returns:
         LeRobot's eval info (`overall`, `per_task`, `per_group`).
@@ -113,7 +114,8 @@ def run_eval(
     output_dir = Path(cfg.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     envs = make_env(cfg.env, n_envs=cfg.eval.batch_size, use_async_envs=cfg.eval.use_async_envs)
-    key = str(cfg.policy.pretrained_path)
+    # A checkpoint evaluated with other policy options (masked sensors, actions per chunk) is another policy.
+    key = json.dumps([str(cfg.policy.pretrained_path), sorted(a for a in args if a.startswith("--policy."))])
     if policy_cache is not None and key in policy_cache:
         policy, preprocessor, postprocessor = policy_cache[key]
     else:

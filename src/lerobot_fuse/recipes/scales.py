@@ -4,13 +4,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from lerobot_fuse.recipes.stages import BAG_STAGES, FULL_STAGES, STAGE_NAMES
+
 
 @dataclass(frozen=True)
 class Scale:
     """Sizes of one reproduction run.
 
     Attributes:
-        name: "tiny", "small" or "paper".
+        name: "tiny", "small", "cpu" or "paper".
         vision_episodes: Vision-only demonstrations per training task (backbone pretraining).
         multi_episodes: Multisensory demonstrations per training task (FuSe finetuning).
         describe_episodes: Held-out multisensory episodes per task whose last frame is described.
@@ -44,6 +46,18 @@ class Scale:
         dagger_final_steps: Training steps after the last round (the policy the conditions finetune).
         eval_action_steps: `--policy.n_action_steps` of every evaluation (1: a new chunk every step, as
             the 80% tabletop recipe is scored); 0 keeps each checkpoint's own.
+        stages: The stages this scale runs (`lerobot_fuse.recipes.stages`): the paper's experiments
+            (`FULL_STAGES`), the bag comparison (`BAG_STAGES`) or both, then the report.
+        backbone_seed: `make-tiny-backbone --seed` of the run's random backbones.
+        num_workers: Data-loading worker processes of every training run.
+        bag_episodes: Demonstrations of the bag comparison, recorded twice: with touch and sound for FuSe,
+            `--vision-only` for SmolVLA (same seeds, so the same scenes and expert moves).
+        bag_stage_steps: Steps of each of the two training stages of each bag policy (the second starts
+            from the first's checkpoint with the next seed and a fresh schedule, as B68 was trained).
+        bag_eval_seeds: Scene seeds of the bag evaluations, `eval_episodes` new scenes each.
+        bag_masked_eval_seeds: Scene seeds of FuSe's evaluation with touch and sound masked.
+        bag_fuse_layout: FuSe's `auxiliary_pass_layout` in the bag comparison. "shared_cameras" trains in
+            0.6x of "packed"'s time and leaves the match token's touch-only pass as it is.
     """
 
     name: str
@@ -72,6 +86,14 @@ class Scale:
     dagger_round_steps: int = 2000
     dagger_final_steps: int = 4000
     eval_action_steps: int = 0
+    stages: tuple[str, ...] = FULL_STAGES
+    backbone_seed: int = 0
+    num_workers: int = 0
+    bag_episodes: int = 400
+    bag_stage_steps: int = 2000
+    bag_eval_seeds: tuple[int, ...] = (1000, 2000, 3000, 4000)
+    bag_masked_eval_seeds: tuple[int, ...] = (1000, 2000, 3000, 4000)
+    bag_fuse_layout: str = "shared_cameras"
 
 
 SCALES: dict[str, Scale] = {
@@ -98,6 +120,36 @@ SCALES: dict[str, Scale] = {
         dagger_round_steps=2,
         dagger_final_steps=2,
         eval_action_steps=1,
+        stages=STAGE_NAMES[:-1],
+        bag_episodes=1,
+        bag_stage_steps=2,
+        bag_eval_seeds=(1000,),
+        bag_masked_eval_seeds=(1000,),
+    ),
+    # The claim sight cannot reach, on 2 CPU cores: FuSe with the generative match token against
+    # vision-only SmolVLA on the bag, both from one random `cpu` backbone and the same 400 demonstrations,
+    # 2000 + 2000 steps each, scored replanning on 200 new scenes (docs/reproduce.md B67-B71: 52.5% against
+    # 30% over two training seeds, with the "packed" layout). The fields the bag stages do not read are 0:
+    # the paper's other experiments take far longer here (`--scale cpu`).
+    "small": Scale(
+        name="small",
+        vision_episodes=0,
+        multi_episodes=0,
+        describe_episodes=0,
+        pretrain_steps=0,
+        train_steps=0,
+        batch_size=16,
+        eval_episodes=50,
+        eval_batch_size=25,
+        two_stage_episodes=0,
+        backbone="cpu",
+        warmup_steps=100,
+        lr=1e-3,
+        videos=1,
+        eval_action_steps=1,
+        stages=BAG_STAGES,
+        backbone_seed=1,
+        bag_masked_eval_seeds=(1000, 2000),  # 0-4% in B65-B70; 100 scenes say as much in half the time
     ),
     # The CPU reproduction. The 2026-12-12 run (tiny random backbone, 40 vision demonstrations, 600
     # pretraining steps) took 84 min and left every policy below 15%. The backbone is now `cpu` with a
@@ -105,9 +157,9 @@ SCALES: dict[str, Scale] = {
     # rounds on tabletop and a 4000-step training, scored replanning every step: the recipe of
     # docs/reproduce.md rows 63-71 (80% of new tabletop scenes over three backbones). That pretraining
     # alone takes about 2 hours on 2 CPU cores, so this scale does not fit the 2-hour budget; it has not
-    # been run end to end with these settings.
-    "small": Scale(
-        name="small",
+    # been run end to end with these settings. It was `--scale small` until 2026-12-24.
+    "cpu": Scale(
+        name="cpu",
         vision_episodes=400,
         multi_episodes=20,
         describe_episodes=6,
@@ -124,6 +176,7 @@ SCALES: dict[str, Scale] = {
         videos=1,
         dagger_rounds=2,
         eval_action_steps=1,
+        stages=STAGE_NAMES[:-1],
     ),
     # The paper's step counts and batch size, from the published SmolVLA, for a GPU.
     "paper": Scale(

@@ -1,6 +1,7 @@
 """Stage names of `lerobot-fuse reproduce` (see `lerobot_fuse.recipes.reproduce`)."""
 
-STAGE_NAMES: tuple[str, ...] = (
+# Every experiment of the paper in fuse_sim, on a backbone pretrained by the run itself.
+FULL_STAGES: tuple[str, ...] = (
     "record_vision",
     "pretrain",
     "dagger",
@@ -9,5 +10,8 @@ STAGE_NAMES: tuple[str, ...] = (
     "evaluate",
     "two_stage",
     "describe",
-    "report",
 )
+# FuSe against vision-only on the bag alone, the claim sight cannot reach (docs/reproduce.md B67-B71).
+BAG_STAGES: tuple[str, ...] = ("record_bag", "train_bag", "evaluate_bag")
+
+STAGE_NAMES: tuple[str, ...] = (*FULL_STAGES, *BAG_STAGES, "report")
