@@ -148,8 +148,16 @@ def test_bag_comparison_trains_both_policies_in_two_stages_and_scores_them(tiny_
         info = json.loads((bag / f"eval/{name}_seed1000/eval_info.json").read_text())
         assert (r["n"], r["success"]) == episode_outcomes(info)[:2] and r["n"] == 1
     assert {"train_fuse_a", "train_vision", "eval_fuse_masked_seed1000"} <= set(results["job_seconds"])
+    # describe on the held-out episodes' last frames: every scored combination has the scene's command.
+    describe = json.loads((bag / "describe/fuse.json").read_text())
+    tasks = {r["task"] for r in describe["records"]}
+    assert tasks and all(t.startswith("Grab the") for t in tasks)
+    assert {r["sensors"] for r in describe["records"]} >= {"tactile", "visual"}
+    assert results["describe"]["tactile"]["n"] == sum(r["sensors"] == "tactile" for r in describe["records"])
     text = (tiny_run / "results.md").read_text()
     assert "## Bag: FuSe against vision-only" in text and "| FuSe, touch and sound masked | 1000: " in text
+    tactile = results["describe"]["tactile"]
+    assert f"| tactile | {tactile['exact']}/{tactile['n']} = " in text
     assert (bag / "bag_match.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

@@ -1,8 +1,8 @@
 """The bag comparison's table and plot: each policy's success on new bag scenes, with Fisher's p.
 
 Used by `lerobot-fuse reproduce` (its ``bag_*`` stages, `--scale small`) and by
-`examples/bag_match_summary.py`. Both lay out their evaluations as ``DIR/eval/<policy>_seed<S>/eval_info.json``
-(one `lerobot-eval` run per scene seed).
+`examples/bag_match_summary.py`. Both lay out their evaluations as
+``DIR/eval/<policy>_seed<S>/eval_info.json`` (one `lerobot-eval` run per scene seed).
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """`lerobot-fuse reproduce --scale tiny|small|cpu|paper --out DIR`: the paper's experiments in `fuse_sim`.
 
 Each scale runs its `Scale.stages`, then the report: `--scale small` the bag comparison alone (stages 6),
-`cpu` and `tiny` every stage, `paper` stages 1-5. Stages (each writes `DIR/.done/<stage>` when finished; a rerun skips finished stages, and inside the
-long stages every finished training run or evaluation is kept):
+`cpu` and `tiny` every stage, `paper` stages 1-5. Each stage writes `DIR/.done/<stage>` when finished; a
+rerun skips finished stages, and inside the long stages every finished training run or evaluation is kept:
 
 1. ``record_vision``: vision-only expert demonstrations of the training tasks (tabletop, bag, buttons);
    ``pretrain``: plain SmolVLA (`experiment=pretrain_backbone`) trained on them, the stand-in for
@@ -19,9 +19,10 @@ long stages every finished training run or evaluation is kept):
    ``two_stage``: the multi-step task driven by `describe` (see `lerobot_fuse.recipes.evaluation`).
 4. ``describe``: exact-match score of generated descriptions per sensor combination.
 5. ``report``: `DIR/results.md`, `DIR/results.json`, `DIR/results.png` (runs last, after stages 6).
-6. ``record_bag``, ``train_bag``, ``evaluate_bag``: FuSe with the generative match token against
-   vision-only SmolVLA on the bag alone (docs/reproduce.md B67-B71), from one random backbone and the same
-   demonstrations, each trained in two stages and scored on new scenes; everything under ``DIR/bag``.
+6. ``record_bag``, ``train_bag``, ``evaluate_bag``, ``describe_bag``: FuSe with the generative match token
+   against vision-only SmolVLA on the bag alone (docs/reproduce.md B67-B71), from one random backbone and
+   the same demonstrations, each trained in two stages and scored on new scenes, and FuSe's `describe` on
+   held-out episodes; everything under ``DIR/bag``.
 """
 
 from __future__ import annotations
@@ -74,6 +75,7 @@ SEEDS = {
     "dagger": 300_000,  # round r records seeds 300000 + 10000 (r - 1) onwards
     "bag": 100_000,  # the bag comparison's demonstrations (B28's seeds)
     "bag_train": 1000,  # the bag policies' first stage (the second: + 1), as B67-B69
+    "bag_describe": 150_000,
 }
 
 
@@ -521,6 +523,40 @@ def stage_evaluate_bag(run: Run) -> None:
             _add_job_seconds(run, f"eval_{name}_seed{seed}", time.perf_counter() - start)
 
 
+def stage_describe_bag(run: Run) -> None:
+    """`describe` of the bag FuSe policy on the last frame of held-out bag episodes (the target held)."""
+    from lerobot_fuse.recipes.evaluation import score_describe
+    from lerobot_fuse.sim.recorder import record_dataset
+
+    s = run.scale
+    root = _bag(run) / "data" / "describe"
+    start = time.perf_counter()
+    if not (root / ".complete").is_file():
+        shutil.rmtree(root, ignore_errors=True)
+        record_dataset(
+            "bag",
+            s.bag_describe_episodes,
+            root,
+            repo_id="fuse_sim/bag_describe",
+            seed=SEEDS["bag_describe"],
+            progress=False,
+            bag_search=BAG_SEARCH,
+            camera_height=s.camera_size,
+            camera_width=s.camera_size,
+        )
+        (root / ".complete").write_text("")
+    out = _bag(run) / "describe" / "fuse.json"
+    score_describe(_bag_checkpoint(run, "fuse"), root, "fuse_sim/bag_describe", out=out)
+    _add_job_seconds(run, "describe_fuse", time.perf_counter() - start)
+
+
+def _percent(k: int, n: int) -> str:
+    from lerobot_fuse.recipes.results import wilson_interval
+
+    low, high = wilson_interval(k, n)
+    return f"{100 * k / n:.0f}% [{100 * low:.0f}, {100 * high:.0f}]"
+
+
 def _bag_report(run: Run) -> tuple[dict, str]:
     """The bag comparison's results and its Markdown section; writes ``bag/bag_match.{json,png}``."""
     from lerobot_fuse.recipes.bag_match import compare, summary_table, write_plot
@@ -537,20 +573,35 @@ def _bag_report(run: Run) -> tuple[dict, str]:
         [
             "## Bag: FuSe against vision-only (the task sight cannot solve)",
             "",
-            f"One random `{s.backbone}` backbone; {s.bag_episodes} in-order demonstrations recorded with touch "
-            f"and sound (FuSe + generative match token, `auxiliary_pass_layout={s.bag_fuse_layout}`) and "
+            f"One random `{s.backbone}` backbone; {s.bag_episodes} in-order demonstrations recorded with "
+            f"touch and sound (FuSe + generative match token, `auxiliary_pass_layout={s.bag_fuse_layout}`) and "
             f"`--vision-only` (SmolVLA, VLM frozen); each trained {s.bag_stage_steps} + {s.bag_stage_steps} "
             f"steps at batch {s.batch_size}; `lerobot-eval` replanning every step on new scenes "
             f"({s.eval_episodes} per scene seed). The paper's claim: FuSe >= vision-only + 20 points.",
             "",
             summary_table(results),
             "",
-            f"FuSe - vision-only: {gap:+.1f} points (p = {vision['p_against_first']:.2g}). Job wall times (s): "
+            f"FuSe - vision-only: {gap:+.1f} points (p = {vision['p_against_first']:.2g}). "
+            + "Job wall times (s): "
             + (", ".join(f"{k} {v:.0f}" for k, v in seconds.items()) or "n/a")
             + f"; total {sum(seconds.values()):.0f} s.",
         ]
     )
-    return {"policies": results, "job_seconds": seconds}, text
+    describe = {}
+    describe_path = _bag(run) / "describe" / "fuse.json"
+    if describe_path.is_file():
+        describe = json.loads(describe_path.read_text())["per_combination"]
+        scored = {combo: r for combo, r in describe.items() if r["n"]}
+        text += (
+            "\n\n`describe` of the FuSe policy on the last frame of held-out bag episodes (the target held), "
+            "exact match with the command for each sensor combination (combinations without a command in "
+            "these scenes left out):\n\n| sensors | exact match [95% interval] |\n| --- | --- |\n"
+            + "\n".join(
+                f"| {combo} | {r['exact']}/{r['n']} = {_percent(r['exact'], r['n'])} |"
+                for combo, r in scored.items()
+            )
+        )
+    return {"policies": results, "job_seconds": seconds, "describe": describe}, text
 
 
 def stage_report(run: Run) -> None:
@@ -605,6 +656,7 @@ STAGES = {
     "record_bag": stage_record_bag,
     "train_bag": stage_train_bag,
     "evaluate_bag": stage_evaluate_bag,
+    "describe_bag": stage_describe_bag,
     "report": stage_report,
 }
 assert tuple(STAGES) == STAGE_NAMES

@@ -56,6 +56,8 @@ class Scale:
             from the first's checkpoint with the next seed and a fresh schedule, as B68 was trained).
         bag_eval_seeds: Scene seeds of the bag evaluations, `eval_episodes` new scenes each.
         bag_masked_eval_seeds: Scene seeds of FuSe's evaluation with touch and sound masked.
+        bag_describe_episodes: Held-out bag episodes (with touch and sound) on whose last frame, the target
+            held, the bag FuSe policy's `describe` is scored per sensor combination.
         bag_fuse_layout: FuSe's `auxiliary_pass_layout` in the bag comparison. "shared_cameras" trains in
             0.6x of "packed"'s time and leaves the match token's touch-only pass as it is.
     """
@@ -93,6 +95,7 @@ class Scale:
     bag_stage_steps: int = 2000
     bag_eval_seeds: tuple[int, ...] = (1000, 2000, 3000, 4000)
     bag_masked_eval_seeds: tuple[int, ...] = (1000, 2000, 3000, 4000)
+    bag_describe_episodes: int = 50
     bag_fuse_layout: str = "shared_cameras"
 
 
@@ -125,6 +128,7 @@ SCALES: dict[str, Scale] = {
         bag_stage_steps=2,
         bag_eval_seeds=(1000,),
         bag_masked_eval_seeds=(1000,),
+        bag_describe_episodes=1,
     ),
     # The claim sight cannot reach, on 2 CPU cores: FuSe with the generative match token against
     # vision-only SmolVLA on the bag, both from one random `cpu` backbone and the same 400 demonstrations,

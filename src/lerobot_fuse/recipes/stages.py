@@ -12,6 +12,6 @@ FULL_STAGES: tuple[str, ...] = (
     "describe",
 )
 # FuSe against vision-only on the bag alone, the claim sight cannot reach (docs/reproduce.md B67-B71).
-BAG_STAGES: tuple[str, ...] = ("record_bag", "train_bag", "evaluate_bag")
+BAG_STAGES: tuple[str, ...] = ("record_bag", "train_bag", "evaluate_bag", "describe_bag")
 
 STAGE_NAMES: tuple[str, ...] = (*FULL_STAGES, *BAG_STAGES, "report")
