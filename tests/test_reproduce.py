@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -12,7 +13,14 @@ from pathlib import Path
 import pytest
 
 from lerobot_fuse.recipes.evaluation import two_stage_summary
-from lerobot_fuse.recipes.reproduce import CONDITIONS, EVAL_SETTINGS, TRAIN_TASKS, reproduce
+from lerobot_fuse.recipes.reproduce import (
+    CONDITIONS,
+    EVAL_SETTINGS,
+    TRAIN_TASKS,
+    Run,
+    reproduce,
+    stage_report,
+)
 from lerobot_fuse.recipes.results import (
     collect,
     episode_outcomes,
@@ -20,6 +28,7 @@ from lerobot_fuse.recipes.results import (
     wilson_interval,
     write_markdown,
 )
+from lerobot_fuse.recipes.scales import SCALES
 from lerobot_fuse.recipes.stages import STAGE_NAMES
 from lerobot_fuse.sensor_files import SensorFiles
 
@@ -159,6 +168,19 @@ def test_bag_comparison_trains_both_policies_in_two_stages_and_scores_them(tiny_
     tactile = results["describe"]["tactile"]
     assert f"| tactile | {tactile['exact']}/{tactile['n']} = " in text
     assert (bag / "bag_match.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_small_scale_reports_the_bag_comparison_alone(tiny_run, tmp_path):
+    # --scale small runs only the bag stages: its report is their table, and its plot the bag plot.
+    out = tmp_path / "small"
+    shutil.copytree(tiny_run / "bag", out / "bag")
+    stage_report(Run(SCALES["small"], out))
+    text = (out / "results.md").read_text()
+    assert text.startswith("# lerobot-fuse reproduce --scale small\n")
+    assert "## Success rate per task" not in text and "## Bag: FuSe against vision-only" in text
+    assert "400 in-order demonstrations" in text and "each trained 2000 + 2000 steps at batch 16" in text
+    assert (out / "results.png").read_bytes() == (out / "bag/bag_match.png").read_bytes()
+    assert json.loads((out / "results.json").read_text())["bag"]["policies"]["fuse"]["n"] == 1
 
 
 def test_a_scale_refuses_stages_it_does_not_run(tmp_path):
