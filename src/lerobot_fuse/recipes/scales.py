@@ -133,8 +133,9 @@ SCALES: dict[str, Scale] = {
     # The claim sight cannot reach, on 2 CPU cores: FuSe with the generative match token against
     # vision-only SmolVLA on the bag, both from one random `cpu` backbone and the same 400 demonstrations,
     # 2000 + 2000 steps each, scored replanning on 200 new scenes (docs/reproduce.md B67-B71: 52.5% against
-    # 30% over two training seeds, with the "packed" layout). The fields the bag stages do not read are 0:
-    # the paper's other experiments take far longer here (`--scale cpu`).
+    # 30% over two training seeds, with the "packed" layout). Run on 2026-12-24: 121 min with a test run
+    # beside it (about 110 alone), FuSe 48.5% against 31.0% of 200 (docs/results_small_bag.md). The fields
+    # the bag stages do not read are 0: the paper's other experiments take far longer here (`--scale cpu`).
     "small": Scale(
         name="small",
         vision_episodes=0,
