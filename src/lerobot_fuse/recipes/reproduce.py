@@ -389,8 +389,8 @@ def stage_describe(run: Run) -> None:
 
 
 # --- the bag comparison (BAG_STAGES) ------------------------------------------------------------------
-# Each bag policy: name -> (data set, first stage's recipe overrides). The second stage (`name` without
-# "_a") trains the first's checkpoint on with the next seed (`experiment=continue`).
+# Each bag policy trains in two stages: `<policy>_a` from the backbone, then `<policy>` from that checkpoint
+# with the next seed (`experiment=continue`).
 BAG_POLICIES = ("fuse", "vision")
 BAG_SEARCH = "in_order"  # the expert feels the pockets left to right, so a policy can learn one order
 
@@ -411,37 +411,45 @@ def _add_job_seconds(run: Run, job: str, seconds: float) -> None:
     path.write_text(json.dumps(timings, indent=2))
 
 
+def _record_bag(run: Run, root: Path, episodes: int, seed: int, vision_only: bool = False) -> None:
+    """Records `episodes` in-order bag demonstrations at `root`, unless a complete recording is there."""
+    from lerobot_fuse.sim.recorder import record_dataset
+
+    if (root / ".complete").is_file():
+        return
+    shutil.rmtree(root, ignore_errors=True)
+    record_dataset(
+        "bag",
+        episodes,
+        root,
+        repo_id=f"fuse_sim/bag_{root.name}",
+        vision_only=vision_only,
+        seed=seed,
+        progress=False,
+        bag_search=BAG_SEARCH,
+        camera_height=run.scale.camera_size,
+        camera_width=run.scale.camera_size,
+    )
+    (root / ".complete").write_text("")
+
+
 def stage_record_bag(run: Run) -> None:
     """A random backbone (no grounding) and the bag's demonstrations, with and without touch and sound.
 
     Both recordings use the same seeds, so the same scenes and expert moves; an existing complete one is
-    kept.
+    kept (and its recorded time with it).
     """
-    from lerobot_fuse.sim.recorder import record_dataset
-
-    s = run.scale
-    start = time.perf_counter()
-    _make_backbone(run, _bag(run) / "backbone", grounding_steps=0)
-    _add_job_seconds(run, "backbone", time.perf_counter() - start)
+    backbone = _bag(run) / "backbone"
+    if not (backbone / ".complete").is_file():
+        start = time.perf_counter()
+        _make_backbone(run, backbone, grounding_steps=0)
+        _add_job_seconds(run, "backbone", time.perf_counter() - start)
     for policy in BAG_POLICIES:
         root = _bag(run) / "data" / policy
         if (root / ".complete").is_file():
             continue
-        shutil.rmtree(root, ignore_errors=True)
         start = time.perf_counter()
-        record_dataset(
-            "bag",
-            s.bag_episodes,
-            root,
-            repo_id=f"fuse_sim/bag_{policy}",
-            vision_only=policy == "vision",
-            seed=SEEDS["bag"],
-            progress=False,
-            bag_search=BAG_SEARCH,
-            camera_height=s.camera_size,
-            camera_width=s.camera_size,
-        )
-        (root / ".complete").write_text("")
+        _record_bag(run, root, run.scale.bag_episodes, SEEDS["bag"], vision_only=policy == "vision")
         _add_job_seconds(run, f"record_{policy}", time.perf_counter() - start)
 
 
@@ -484,8 +492,9 @@ def stage_train_bag(run: Run) -> None:
             shutil.rmtree(output)
         start = time.perf_counter()
         run_train(bag_train_overrides(run, name), run.config_dir, run.commands)
-        _add_job_seconds(run, f"train_{name}", time.perf_counter() - start)
-        logger.info("train_bag: %s took %.0f s", name, time.perf_counter() - start)
+        seconds = time.perf_counter() - start
+        _add_job_seconds(run, f"train_{name}", seconds)
+        logger.info("train_bag: %s took %.0f s", name, seconds)
 
 
 def stage_evaluate_bag(run: Run) -> None:
@@ -493,10 +502,12 @@ def stage_evaluate_bag(run: Run) -> None:
     from lerobot_fuse.recipes.runners import eval_args, run_eval
 
     s = run.scale
-    jobs = [("fuse", "fuse", {}, s.bag_eval_seeds)]
-    masked = {"sensors": "vision"}  # FuSe reads the absent sensors as masked (optional_sensors below)
-    jobs.append(("fuse_masked", "fuse", masked, s.bag_masked_eval_seeds))
-    jobs.append(("vision", "vision", {"sensors": "vision"}, s.bag_eval_seeds))
+    # (name, policy, env options, scene seeds); masked, FuSe reads the absent sensors as optional (below).
+    jobs = [
+        ("fuse", "fuse", {}, s.bag_eval_seeds),
+        ("fuse_masked", "fuse", {"sensors": "vision"}, s.bag_masked_eval_seeds),
+        ("vision", "vision", {"sensors": "vision"}, s.bag_eval_seeds),
+    ]
     cache: dict = {}
     for name, policy, env_options, seeds in jobs:
         for seed in seeds:
@@ -526,40 +537,19 @@ def stage_evaluate_bag(run: Run) -> None:
 def stage_describe_bag(run: Run) -> None:
     """`describe` of the bag FuSe policy on the last frame of held-out bag episodes (the target held)."""
     from lerobot_fuse.recipes.evaluation import score_describe
-    from lerobot_fuse.sim.recorder import record_dataset
 
-    s = run.scale
     root = _bag(run) / "data" / "describe"
     start = time.perf_counter()
-    if not (root / ".complete").is_file():
-        shutil.rmtree(root, ignore_errors=True)
-        record_dataset(
-            "bag",
-            s.bag_describe_episodes,
-            root,
-            repo_id="fuse_sim/bag_describe",
-            seed=SEEDS["bag_describe"],
-            progress=False,
-            bag_search=BAG_SEARCH,
-            camera_height=s.camera_size,
-            camera_width=s.camera_size,
-        )
-        (root / ".complete").write_text("")
+    _record_bag(run, root, run.scale.bag_describe_episodes, SEEDS["bag_describe"])
     out = _bag(run) / "describe" / "fuse.json"
     score_describe(_bag_checkpoint(run, "fuse"), root, "fuse_sim/bag_describe", out=out)
     _add_job_seconds(run, "describe_fuse", time.perf_counter() - start)
 
 
-def _percent(k: int, n: int) -> str:
-    from lerobot_fuse.recipes.results import wilson_interval
-
-    low, high = wilson_interval(k, n)
-    return f"{100 * k / n:.0f}% [{100 * low:.0f}, {100 * high:.0f}]"
-
-
 def _bag_report(run: Run) -> tuple[dict, str]:
     """The bag comparison's results and its Markdown section; writes ``bag/bag_match.{json,png}``."""
     from lerobot_fuse.recipes.bag_match import compare, summary_table, write_plot
+    from lerobot_fuse.recipes.results import format_rate
 
     results = compare(_bag(run), ["fuse", "vision", "fuse_masked"])
     path = _bag(run) / "job_seconds.json"
@@ -597,7 +587,7 @@ def _bag_report(run: Run) -> tuple[dict, str]:
             "exact match with the command for each sensor combination (combinations without a command in "
             "these scenes left out):\n\n| sensors | exact match [95% interval] |\n| --- | --- |\n"
             + "\n".join(
-                f"| {combo} | {r['exact']}/{r['n']} = {_percent(r['exact'], r['n'])} |"
+                f"| {combo} | {r['exact']}/{r['n']} = {format_rate(r['exact'], r['n'])} |"
                 for combo, r in scored.items()
             )
         )

@@ -65,7 +65,8 @@ def episode_outcomes(eval_info: dict) -> tuple[int, int, int]:
     return n, full, partial
 
 
-def _rate(k: int, n: int) -> str:
+def format_rate(k: int, n: int) -> str:
+    """The rate k/n as a percentage with its 95% Wilson interval ("40% [17, 69]"); "n/a" when n is 0."""
     low, high = wilson_interval(k, n)
     return f"{100 * k / n:.0f}% [{100 * low:.0f}, {100 * high:.0f}]" if n else "n/a"
 
@@ -122,7 +123,7 @@ def write_markdown(results: dict, settings: dict[str, dict], path: Path, header:
         for condition in conditions:
             r = row.get(condition)
             cells.append(
-                f"{_rate(r['success'], r['n'])}; {100 * (r['success'] + r['partial']) / r['n']:.0f}%"
+                f"{format_rate(r['success'], r['n'])}; {100 * (r['success'] + r['partial']) / r['n']:.0f}%"
                 if r
                 else "-"
             )
@@ -139,9 +140,9 @@ def write_markdown(results: dict, settings: dict[str, dict], path: Path, header:
         for condition, r in results["two_stage"].items():
             first = r["success"] + r["partial"]
             lines.append(
-                f"| {CONDITION_LABELS[condition]} | {r['n']} | {_rate(r['success'], r['n'])} | "
-                f"{_rate(first, r['n'])} | {_rate(r['descriptions_correct'], r['n'])} | "
-                f"{_rate(r['skipped_first_stage'], r['n'])} |"
+                f"| {CONDITION_LABELS[condition]} | {r['n']} | {format_rate(r['success'], r['n'])} | "
+                f"{format_rate(first, r['n'])} | {format_rate(r['descriptions_correct'], r['n'])} | "
+                f"{format_rate(r['skipped_first_stage'], r['n'])} |"
             )
     if results["describe"]:
         combos = list(next(iter(results["describe"].values())))
@@ -153,7 +154,7 @@ def write_markdown(results: dict, settings: dict[str, dict], path: Path, header:
             "| --- | " + " | ".join("---" for _ in combos) + " |",
         ]
         for condition, per in results["describe"].items():
-            cells = [f"{_rate(per[c]['exact'], per[c]['n'])} (n={per[c]['n']})" for c in combos]
+            cells = [f"{format_rate(per[c]['exact'], per[c]['n'])} (n={per[c]['n']})" for c in combos]
             lines.append(f"| {CONDITION_LABELS[condition]} | " + " | ".join(cells) + " |")
     path.write_text("\n".join(lines) + "\n")
 
