@@ -16,6 +16,7 @@ from lerobot_fuse.recipes.evaluation import two_stage_summary
 from lerobot_fuse.recipes.reproduce import (
     CONDITIONS,
     EVAL_SETTINGS,
+    PRETRAINED_SETTINGS,
     TRAIN_TASKS,
     Run,
     reproduce,
@@ -47,6 +48,7 @@ def tiny_run(tmp_path_factory) -> Path:
         timeout=1200,
     )
     assert result.returncode == 0, (result.stdout + result.stderr)[-4000:]
+    (out.parent / "reproduce.log").write_text(result.stdout + result.stderr)
     return out
 
 
@@ -88,7 +90,12 @@ def test_every_stage_ran_and_left_its_outputs(tiny_run):
     commands = (tiny_run / "commands.sh").read_text().splitlines()
     bag_evals = 3  # FuSe, FuSe masked and vision-only on one scene seed each
     evals = [line for line in commands if line.startswith("lerobot-eval ")]
-    assert len(evals) == len(CONDITIONS) * len(EVAL_SETTINGS) + bag_evals
+    assert len(evals) == len(CONDITIONS) * len(EVAL_SETTINGS) + len(PRETRAINED_SETTINGS) + bag_evals
+    # The reference: the policy the conditions finetune (the last DAgger round's), camera-only, as it is.
+    for setting in PRETRAINED_SETTINGS:
+        [line] = [e for e in evals if f"--output_dir={tiny_run / 'eval/pretrained' / setting} " in e + " "]
+        assert f"--policy.path={tiny_run / 'train/dagger_round1/checkpoints/last/pretrained_model'} " in line
+        assert "--env.sensors=vision" in line
     assert sum(line.startswith("lerobot-train ") for line in commands) == 2 + len(CONDITIONS) + 4
     # Every evaluation replans at each step (the scale's eval_action_steps).
     assert all("--policy.n_action_steps=1" in line for line in evals)
@@ -113,6 +120,13 @@ def test_every_stage_ran_and_left_its_outputs(tiny_run):
     describe = json.loads((tiny_run / "describe/fuse.json").read_text())
     assert describe["records"] and all(r["target"] for r in describe["records"])
     assert sum(v["n"] for v in describe["per_combination"].values()) == len(describe["records"])
+
+
+def test_every_recording_shows_its_progress(tiny_run):
+    # A --scale cpu recording is minutes of work per task; each one draws a tqdm bar.
+    log = (tiny_run.parent / "reproduce.log").read_text()
+    for task in ("tabletop", "bag", "buttons"):
+        assert f"recording fuse_sim/{task}:" in log, task
 
 
 def test_bag_comparison_trains_both_policies_in_two_stages_and_scores_them(tiny_run):
@@ -194,14 +208,18 @@ def test_results_tables_are_well_formed(tiny_run):
     text = (tiny_run / "results.md").read_text()
     table = [line for line in text.splitlines() if line.startswith("| ") and "---" not in line]
     header = table[0].split("|")[1:-1]
-    assert [h.strip() for h in header[:2]] == ["task", "n"] and len(header) == 2 + len(CONDITIONS)
+    assert [h.strip() for h in header[:2]] == ["task", "n"] and len(header) == 2 + len(CONDITIONS) + 1
+    assert header[-1].strip() == "Pretrained, not finetuned"
     rows = {line.split("|")[1].strip(): line.split("|")[2:-1] for line in table[1 : 1 + len(EVAL_SETTINGS)]}
     assert list(rows) == [spec["label"] for spec in EVAL_SETTINGS.values()]
     results = json.loads((tiny_run / "results.json").read_text())
     for setting, spec in EVAL_SETTINGS.items():
         cells = rows[spec["label"]]
         assert cells[0].strip() == "1"
-        for condition, cell in zip(CONDITIONS, cells[1:], strict=True):
+        for condition, cell in zip([*CONDITIONS, "pretrained"], cells[1:], strict=True):
+            if condition == "pretrained" and setting not in PRETRAINED_SETTINGS:
+                assert cell.strip() == "-"
+                continue
             r = results["evaluate"][setting][condition]
             low, high = wilson_interval(r["success"], r["n"])
             expected = f"{100 * r['success'] / r['n']:.0f}% [{100 * low:.0f}, {100 * high:.0f}]"

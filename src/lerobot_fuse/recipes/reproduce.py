@@ -15,7 +15,8 @@ rerun skips finished stages, and inside the long stages every finished training 
    FuSe from scratch, FuSe without auxiliary losses, contrastive only, generative only (one recipe each).
 3. ``evaluate``: `lerobot-eval` of every condition on tabletop/bag (seen and held-out objects), buttons,
    ambiguous tabletop scenes with a single-modality vs a multimodal instruction, and both compositional
-   tasks with their single prompt (zero-shot: no compositional demonstrations are recorded);
+   tasks with their single prompt (zero-shot: no compositional demonstrations are recorded), and of the
+   pretrained policy itself on the tabletop and ambiguous settings (`PRETRAINED_SETTINGS`, a reference);
    ``two_stage``: the multi-step task driven by `describe` (see `lerobot_fuse.recipes.evaluation`).
 4. ``describe``: exact-match score of generated descriptions per sensor combination.
 5. ``report``: `DIR/results.md`, `DIR/results.json`, `DIR/results.png` (runs last, after stages 6).
@@ -66,6 +67,9 @@ EVAL_SETTINGS: dict[str, dict] = {
         "env": {"task": "compositional", "compositional_variant": "button"},
     },
 }
+# The policy every condition finetunes (`Run.pretrained`), scored as it is on the settings a camera-only
+# policy can attempt: what finetuning keeps of the tabletop skill, and how it reads ambiguous prompts.
+PRETRAINED_SETTINGS = ("tabletop_seen", "tabletop_held_out", "ambiguous_visual", "ambiguous_visual_tactile")
 SEEDS = {
     "vision": 100_000,
     "multisensory": 0,
@@ -141,7 +145,6 @@ def _record(
         repo_id=repo_id,
         vision_only=vision_only,
         seed=seed,
-        progress=False,
         camera_height=scale.camera_size,
         camera_width=scale.camera_size,
     )
@@ -274,7 +277,6 @@ def stage_dagger(run: Run) -> None:
             repo_id=f"fuse_sim/{name}",
             vision_only=True,
             seed=SEEDS["dagger"] + 10_000 * (round_ - 1),
-            progress=False,
             camera_height=s.camera_size,
             camera_width=s.camera_size,
             policy=policy,
@@ -336,30 +338,36 @@ def stage_evaluate(run: Run) -> None:
     from lerobot_fuse.recipes.runners import eval_args, run_eval
 
     cache: dict = {}
-    for condition in CONDITIONS:
-        for setting, spec in EVAL_SETTINGS.items():
-            output = run.out / "eval" / condition / setting
-            if (output / "eval_info.json").is_file():
-                continue
-            if output.exists():
-                shutil.rmtree(output)
-            env = dict(spec["env"], camera_height=run.scale.camera_size, camera_width=run.scale.camera_size)
-            if run.scale.episode_length:
-                env["episode_length"] = run.scale.episode_length
-            if condition == "vision_only":
-                env["sensors"] = "vision"
-            args = eval_args(
-                run.checkpoint(condition),
-                env,
-                run.scale.eval_episodes,
-                run.scale.eval_batch_size,
-                output,
-                seed=SEEDS["eval"],
-                n_action_steps=run.scale.eval_action_steps or None,
-            )
-            start = time.perf_counter()
-            run_eval(args, videos=run.scale.videos, commands_file=run.commands, policy_cache=cache)
-            logger.info("evaluate: %s / %s took %.0f s", condition, setting, time.perf_counter() - start)
+    jobs = [(c, s) for c in CONDITIONS for s in EVAL_SETTINGS] + [
+        ("pretrained", s) for s in PRETRAINED_SETTINGS
+    ]
+    for condition, setting in jobs:
+        output = run.out / "eval" / condition / setting
+        if (output / "eval_info.json").is_file():
+            continue
+        if output.exists():
+            shutil.rmtree(output)
+        env = dict(
+            EVAL_SETTINGS[setting]["env"],
+            camera_height=run.scale.camera_size,
+            camera_width=run.scale.camera_size,
+        )
+        if run.scale.episode_length:
+            env["episode_length"] = run.scale.episode_length
+        if condition in ("vision_only", "pretrained"):
+            env["sensors"] = "vision"
+        args = eval_args(
+            run.pretrained if condition == "pretrained" else run.checkpoint(condition),
+            env,
+            run.scale.eval_episodes,
+            run.scale.eval_batch_size,
+            output,
+            seed=SEEDS["eval"],
+            n_action_steps=run.scale.eval_action_steps or None,
+        )
+        start = time.perf_counter()
+        run_eval(args, videos=run.scale.videos, commands_file=run.commands, policy_cache=cache)
+        logger.info("evaluate: %s / %s took %.0f s", condition, setting, time.perf_counter() - start)
 
 
 def stage_two_stage(run: Run) -> None:
@@ -425,7 +433,6 @@ def _record_bag(run: Run, root: Path, episodes: int, seed: int, vision_only: boo
         repo_id=f"fuse_sim/bag_{root.name}",
         vision_only=vision_only,
         seed=seed,
-        progress=False,
         bag_search=BAG_SEARCH,
         camera_height=run.scale.camera_size,
         camera_width=run.scale.camera_size,
@@ -598,7 +605,7 @@ def stage_report(run: Run) -> None:
     from lerobot_fuse.recipes.results import collect, write_markdown, write_plot
 
     s = run.scale
-    results = collect(run.out, EVAL_SETTINGS, list(CONDITIONS))
+    results = collect(run.out, EVAL_SETTINGS, [*CONDITIONS, "pretrained"])
     timings = {}
     for stage in STAGE_NAMES:
         marker = run.done_dir / stage

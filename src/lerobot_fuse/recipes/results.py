@@ -15,6 +15,7 @@ CONDITION_LABELS = {
     "no_aux": "FuSe, no aux losses",
     "contrastive_only": "Contrastive only",
     "generative_only": "Generative only",
+    "pretrained": "Pretrained, not finetuned",
 }
 
 

@@ -166,7 +166,9 @@ SCALES: dict[str, Scale] = {
     "cpu": Scale(
         name="cpu",
         vision_episodes=400,
-        multi_episodes=20,
+        # 100 a task (the 2026-12-12 run had 20): 300 finetuning steps then pass over the data about once,
+        # not 6 times, which leaves less room to overfit it and forget the pretrained tabletop skill.
+        multi_episodes=100,
         describe_episodes=6,
         pretrain_steps=2000,
         train_steps=300,
