@@ -16,6 +16,8 @@ from lerobot_fuse.recipes.evaluation import two_stage_summary
 from lerobot_fuse.recipes.reproduce import (
     CONDITIONS,
     EVAL_SETTINGS,
+    FROZEN_VLM_CONDITIONS,
+    PRETRAINED_REFERENCE,
     PRETRAINED_SETTINGS,
     TRAIN_TASKS,
     Run,
@@ -69,6 +71,9 @@ def test_every_stage_ran_and_left_its_outputs(tiny_run):
     assert (policies["no_aux"]["beta"], policies["no_aux"]["lambda_"]) == (0.0, 0.0)
     assert (policies["contrastive_only"]["beta"], policies["generative_only"]["lambda_"]) == (0.0, 0.0)
     assert policies["scratch"]["load_backbone_weights"] is False
+    # The pretrained VLM stays frozen where its weights are finetuned; scratch trains its random one.
+    assert [c for c in CONDITIONS if policies[c].get("train_vlm") is False] == list(FROZEN_VLM_CONDITIONS)
+    assert policies["scratch"]["train_vlm"] is True
     # Every condition finetunes the last DAgger round's policy, not the pretraining's.
     assert policies["fuse"]["backbone_path"].endswith("train/dagger_round1/checkpoints/last/pretrained_model")
     assert "observation.tactile.left" in policies["fuse"]["sensor_features"]
@@ -216,8 +221,8 @@ def test_results_tables_are_well_formed(tiny_run):
     for setting, spec in EVAL_SETTINGS.items():
         cells = rows[spec["label"]]
         assert cells[0].strip() == "1"
-        for condition, cell in zip([*CONDITIONS, "pretrained"], cells[1:], strict=True):
-            if condition == "pretrained" and setting not in PRETRAINED_SETTINGS:
+        for condition, cell in zip([*CONDITIONS, PRETRAINED_REFERENCE], cells[1:], strict=True):
+            if condition == PRETRAINED_REFERENCE and setting not in PRETRAINED_SETTINGS:
                 assert cell.strip() == "-"
                 continue
             r = results["evaluate"][setting][condition]

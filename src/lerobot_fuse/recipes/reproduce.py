@@ -43,6 +43,11 @@ logger = logging.getLogger(__name__)
 TRAIN_TASKS = ("tabletop", "bag", "buttons")
 CONDITIONS = ("fuse", "vision_only", "scratch", "no_aux", "contrastive_only", "generative_only")
 FUSE_CONDITIONS = tuple(c for c in CONDITIONS if c != "vision_only")
+# FuSe conditions that finetune the pretrained weights keep its VLM frozen, as it was frozen in pretraining
+# and as the vision-only finetune keeps it: training it at the finetuning rate cost the `cpu` run's FuSe 13
+# points over four tabletop settings (docs/reproduce.md, "`--scale cpu`"). Scratch trains its whole random
+# trunk, as FuSe's recipe (`train_vlm: true`) does.
+FROZEN_VLM_CONDITIONS = tuple(c for c in FUSE_CONDITIONS if c != "scratch")
 # Evaluation settings: fuse_sim env options (`--env.*`) and a table label.
 EVAL_SETTINGS: dict[str, dict] = {
     "tabletop_seen": {"label": "tabletop, seen", "env": {"task": "tabletop", "objects": "seen"}},
@@ -69,6 +74,8 @@ EVAL_SETTINGS: dict[str, dict] = {
 }
 # The policy every condition finetunes (`Run.pretrained`), scored as it is on the settings a camera-only
 # policy can attempt: what finetuning keeps of the tabletop skill, and how it reads ambiguous prompts.
+# The reference column: the policy every condition finetunes, evaluated camera-only and not finetuned.
+PRETRAINED_REFERENCE = "pretrained"
 PRETRAINED_SETTINGS = ("tabletop_seen", "tabletop_held_out", "ambiguous_visual", "ambiguous_visual_tactile")
 SEEDS = {
     "vision": 100_000,
@@ -315,6 +322,8 @@ def condition_overrides(run: Run, condition: str) -> list[str]:
     ]
     if condition != "vision_only":
         overrides.append(f"model_size={run.scale.model_size}")
+    if condition in FROZEN_VLM_CONDITIONS:
+        overrides.append("policy.train_vlm=false")
     overrides += ["dataset.repo_id=fuse_sim/multisensory", f"dataset.root={run.data('multisensory')}"]
     return overrides + run.common_train_overrides(run.scale.train_steps, run.out / "train" / condition)
 
@@ -339,7 +348,7 @@ def stage_evaluate(run: Run) -> None:
 
     cache: dict = {}
     jobs = [(c, s) for c in CONDITIONS for s in EVAL_SETTINGS] + [
-        ("pretrained", s) for s in PRETRAINED_SETTINGS
+        (PRETRAINED_REFERENCE, s) for s in PRETRAINED_SETTINGS
     ]
     for condition, setting in jobs:
         output = run.out / "eval" / condition / setting
@@ -354,10 +363,10 @@ def stage_evaluate(run: Run) -> None:
         )
         if run.scale.episode_length:
             env["episode_length"] = run.scale.episode_length
-        if condition in ("vision_only", "pretrained"):
+        if condition in ("vision_only", PRETRAINED_REFERENCE):
             env["sensors"] = "vision"
         args = eval_args(
-            run.pretrained if condition == "pretrained" else run.checkpoint(condition),
+            run.pretrained if condition == PRETRAINED_REFERENCE else run.checkpoint(condition),
             env,
             run.scale.eval_episodes,
             run.scale.eval_batch_size,
@@ -605,7 +614,7 @@ def stage_report(run: Run) -> None:
     from lerobot_fuse.recipes.results import collect, write_markdown, write_plot
 
     s = run.scale
-    results = collect(run.out, EVAL_SETTINGS, [*CONDITIONS, "pretrained"])
+    results = collect(run.out, EVAL_SETTINGS, [*CONDITIONS, PRETRAINED_REFERENCE])
     timings = {}
     for stage in STAGE_NAMES:
         marker = run.done_dir / stage
