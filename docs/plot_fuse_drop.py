@@ -1,0 +1,50 @@
+"""Draws docs/fuse_drop.png from docs/fuse_drop.json: tabletop success of FuSe variants at `--scale cpu`.
+
+Usage: python docs/plot_fuse_drop.py docs/fuse_drop.json docs/fuse_drop.png
+
+One group of bars per training variant, one bar per evaluation setting, each `lerobot-eval` on 50 new
+scenes with its 95% Wilson interval.
+"""
+
+import json
+import sys
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from lerobot_fuse.recipes.results import wilson_interval  # noqa: E402
+
+
+def main(source: str, target: str) -> None:
+    data = json.loads(open(source).read())
+    runs, settings, episodes = data["runs"], data["settings"], data["episodes"]
+    width = 0.8 / len(settings)
+    figure, axis = plt.subplots(figsize=(11, 5))
+    for column, setting in enumerate(settings):
+        offsets = [index + (column - (len(settings) - 1) / 2) * width for index in range(len(runs))]
+        rates, errors = [], [[], []]
+        for run in runs:
+            successes = run["successes"][column]
+            rate = 100 * successes / episodes
+            low, high = (100 * bound for bound in wilson_interval(successes, episodes))
+            rates.append(rate)
+            errors[0].append(rate - low)
+            errors[1].append(high - rate)
+        axis.bar(offsets, rates, width, yerr=errors, capsize=3, label=setting, color=f"C{column}")
+        for offset, rate in zip(offsets, rates, strict=True):
+            axis.text(offset, 2, f"{rate:.0f}", ha="center", fontsize=7, color="white")
+    axis.axhline(70, color="gray", ls="--", lw=0.8)
+    axis.text(len(runs) - 0.5, 95, "dashed: the issue's 70%", color="gray", fontsize=7, ha="right")
+    axis.set_xticks(range(len(runs)), [run["label"] for run in runs], fontsize=8, rotation=25, ha="right")
+    axis.set_ylabel(f"success on {episodes} new scenes (%)")
+    axis.set_ylim(0, 100)
+    axis.legend(fontsize=8, loc="upper left")
+    axis.set_title(data["title"], fontsize=10)
+    figure.tight_layout()
+    figure.savefig(target, dpi=120)
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:3])
