@@ -72,6 +72,7 @@ def test_every_stage_ran_and_left_its_outputs(tiny_run):
     assert (policies["contrastive_only"]["beta"], policies["generative_only"]["lambda_"]) == (0.0, 0.0)
     assert policies["scratch"]["load_backbone_weights"] is False
     # The pretrained VLM stays frozen where its weights are finetuned; scratch trains its random one.
+    assert FROZEN_VLM_CONDITIONS == ("fuse", "no_aux", "contrastive_only", "generative_only")
     assert [c for c in CONDITIONS if policies[c].get("train_vlm") is False] == list(FROZEN_VLM_CONDITIONS)
     assert policies["scratch"]["train_vlm"] is True
     # Every condition finetunes the last DAgger round's policy, not the pretraining's.

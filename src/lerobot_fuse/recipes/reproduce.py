@@ -72,10 +72,10 @@ EVAL_SETTINGS: dict[str, dict] = {
         "env": {"task": "compositional", "compositional_variant": "button"},
     },
 }
-# The policy every condition finetunes (`Run.pretrained`), scored as it is on the settings a camera-only
-# policy can attempt: what finetuning keeps of the tabletop skill, and how it reads ambiguous prompts.
-# The reference column: the policy every condition finetunes, evaluated camera-only and not finetuned.
+# The reference column's name: the policy every condition finetunes (`Run.pretrained`), not finetuned.
 PRETRAINED_REFERENCE = "pretrained"
+# It is scored as it is on the settings a camera-only policy can attempt: what finetuning keeps of the
+# tabletop skill, and how it reads ambiguous prompts.
 PRETRAINED_SETTINGS = ("tabletop_seen", "tabletop_held_out", "ambiguous_visual", "ambiguous_visual_tactile")
 SEEDS = {
     "vision": 100_000,
