@@ -1,6 +1,7 @@
 """The language table and per-frame instruction sampling."""
 
 import collections
+import json
 import logging
 import random
 
@@ -11,8 +12,10 @@ from lerobot.processor import TransitionKey
 from lerobot_fuse.language import (
     COMMAND_ORDER,
     NUM_REPHRASINGS,
+    TARGET_COMMANDS_PATH,
     InstructionEntry,
     LanguageTable,
+    TargetCommands,
     button_commands,
     rephrase,
     sample_instruction,
@@ -116,6 +119,89 @@ def test_language_step_samples_only_when_actions_are_present(backbone_dir):
     # The saved config carries the table, so a reloaded step samples from the same commands.
     reloaded = FuseLanguageProcessorStep(**step.get_config())
     assert reloaded._table.to_dict() == table.to_dict()
+
+
+def test_target_commands_round_trip_restrict_and_refuse_a_stale_file(tmp_path):
+    commands = TargetCommands(
+        episodes={0: [True] + [False] * 8, 3: [True, False] * 4 + [True]}, total_episodes=4
+    )
+    root = tmp_path / "data"
+    commands.save(root)
+    (root / "meta" / "info.json").write_text(json.dumps({"total_episodes": 4}))
+    loaded = TargetCommands.from_dataset_root(root)
+    assert loaded == commands
+    valid = [True, False] + [True] * 7
+    assert loaded.allowed(3, valid) == [True, False, True, False, True, False, True, False, True]
+    assert loaded.allowed(1, valid) == valid  # an episode the file does not list keeps the table's
+    assert loaded.allowed(0, [False, False, True] + [False] * 6) == [False, False, True] + [False] * 6
+    assert loaded.renumbered({3: 0}, 1).episodes == {0: commands.episodes[3]}
+    (root / "meta" / "info.json").write_text(json.dumps({"total_episodes": 5}))
+    with pytest.raises(ValueError, match="written for 4 episodes, but .*info.json has 5"):
+        TargetCommands.from_dataset_root(root)
+    broken = commands.to_dict()
+    broken["episodes"]["3"] = "10x"
+    with pytest.raises(ValueError, match="episode 3: expected 9 characters 0 or 1, found '10x'"):
+        TargetCommands.from_dict(broken)
+    assert TargetCommands.from_dataset_root(tmp_path / "elsewhere") is None
+
+
+def test_language_step_draws_only_the_commands_that_name_the_target_in_each_episode(backbone_dir, tmp_path):
+    task = "Grab the silver keys."
+    table = LanguageTable()
+    table.add(
+        task, InstructionEntry.from_commands(template_commands("silver keys", "silver", "sharp", "jangly"))
+    )
+    # Episode 0: a silver distractor, so only the commands that also say how it feels or sounds name it.
+    names_target = [True, False, False, True, True, True, True, True, True]
+    root = tmp_path / "data"
+    TargetCommands(episodes={0: names_target}, total_episodes=2).save(root)
+    (root / "meta" / "info.json").write_text(json.dumps({"total_episodes": 2}))
+    step = FuseLanguageProcessorStep(
+        language_table=table.to_dict(),
+        tokenizer_name=str(backbone_dir / "vlm"),
+        max_length=16,
+        dataset_root=str(root),
+    )
+    episodes = torch.tensor([0] * 200 + [1] * 200)
+    training = step(
+        {
+            TransitionKey.OBSERVATION: {},
+            TransitionKey.ACTION: torch.zeros(400, 7),
+            TransitionKey.COMPLEMENTARY_DATA: {"task": [task] * 400, "episode_index": episodes},
+        }
+    )
+    observation = training[TransitionKey.OBSERVATION]
+    drawn = observation[COMMAND_INDEX_KEY]
+    visual = COMMAND_ORDER.index("visual")
+    assert visual not in drawn[:200].tolist()  # never the ambiguous command in episode 0
+    assert set(drawn[:200].tolist()) == {i for i, ok in enumerate(names_target) if ok}
+    assert visual in drawn[200:].tolist()  # episode 1 is not listed: every valid command
+    # The auxiliary losses keep every valid command as a positive.
+    assert observation[COMMAND_VALID][0].tolist() == [True, False] + [True] * 7
+    assert "dataset_root" not in step.get_config()  # the training data set's, never the checkpoint's
+    with pytest.raises(KeyError, match="needs each training frame's 'episode_index'"):
+        step(
+            {
+                TransitionKey.OBSERVATION: {},
+                TransitionKey.ACTION: torch.zeros(2, 7),
+                TransitionKey.COMPLEMENTARY_DATA: {"task": [task] * 2},
+            }
+        )
+
+
+def test_recorded_ambiguous_scenes_never_let_the_visual_command_name_the_target(tmp_path):
+    from lerobot_fuse.sim.recorder import record_dataset
+
+    sim = dict(camera_height=32, camera_width=32, tactile_height=16, tactile_width=16)
+    record_dataset("tabletop", 2, tmp_path / "amb", seed=3, progress=False, ambiguous_prob=1.0, **sim)
+    commands = TargetCommands.from_dataset_root(tmp_path / "amb")
+    table = LanguageTable.load(tmp_path / "amb" / "meta" / "fuse_language.json")
+    assert sorted(commands.episodes) == [0, 1]
+    visual = COMMAND_ORDER.index("visual")
+    assert all(entry.valid[visual] for entry in table.instructions.values())  # valid for the instruction
+    assert not any(flags[visual] for flags in commands.episodes.values())  # but never unique in the scene
+    assert all(flags[0] for flags in commands.episodes.values())  # the object's name always is
+    assert (tmp_path / "amb" / TARGET_COMMANDS_PATH).is_file()
 
 
 def test_vocabulary_commands_and_keys():

@@ -65,6 +65,17 @@ def test_every_aggregated_frame_is_its_source_frame(inputs, aggregated):
         episode_offset += source.num_episodes
 
 
+def test_target_commands_follow_their_episodes_into_the_aggregate(inputs, aggregated):
+    from lerobot_fuse.language import TargetCommands
+
+    sources = [TargetCommands.from_dataset_root(root) for _, root in inputs]
+    expected = [s.episodes[e] for s in sources for e in sorted(s.episodes)]
+    assert len(set(map(tuple, expected))) > 1  # otherwise a shifted mapping could not show
+    merged = TargetCommands.from_dataset_root(aggregated)  # also checks its episode count
+    assert merged.total_episodes == 3
+    assert [merged.episodes[e] for e in range(3)] == expected
+
+
 def test_aggregated_set_passes_the_readers(inputs, aggregated):
     files = SensorFiles(aggregated)
     merged = LeRobotDataset("sim/merged", root=aggregated, delta_timestamps={"action": [0.0, 0.2]})

@@ -88,6 +88,11 @@ def test_delete_episodes_command_renumbers_the_sensor_files(source, tmp_path):
         "episode_000000.npy",
         "episode_000001.npy",
     ]
+    from lerobot_fuse.language import TargetCommands
+
+    before, after = TargetCommands.from_dataset_root(source), TargetCommands.from_dataset_root(out)
+    assert before.episodes[1] != before.episodes[2]  # otherwise a shifted mapping could not show
+    assert after.episodes == {0: before.episodes[1], 1: before.episodes[2]}
 
 
 def test_split_by_episode_lists_and_by_fractions(source, tmp_path):

@@ -19,6 +19,8 @@ from lerobot_fuse.vocabulary import COMMAND_INDEX, COMMAND_ORDER, NUM_COMMANDS  
 
 FORMAT = "fuse-language/1"
 LANGUAGE_TABLE_PATH = "meta/fuse_language.json"
+TARGET_COMMANDS_FORMAT = "fuse-target-commands/1"
+TARGET_COMMANDS_PATH = "meta/fuse_target_commands.json"
 # The command order, its indices and the modality names live in `vocabulary.py` (re-exported here).
 NUM_REPHRASINGS = 20
 
@@ -212,18 +214,120 @@ class LanguageTable:
         return cls.load(path) if path.is_file() else cls()
 
 
+@dataclass
+class TargetCommands:
+    """Which modal commands single out the target in each episode's own scene.
+
+    The language table is keyed by instruction, so a command valid for "Grab the blue paper." may still
+    fit another object in one scene (a blue distractor makes "the object that looks blue" ambiguous).
+    The simulator knows this per scene and writes it to ``meta/fuse_target_commands.json``; the action
+    loss then only draws commands that name the target in that episode. Data without the file (WidowX)
+    and episodes it does not list keep the table's validity.
+
+    Attributes:
+        episodes: Episode index -> one flag per command in `COMMAND_ORDER`.
+        total_episodes: Episodes of the data set the file was written for (a stale file is refused).
+    """
+
+    episodes: dict[int, list[bool]] = field(default_factory=dict)
+    total_episodes: int = 0
+
+    def __post_init__(self) -> None:
+        for episode, flags in self.episodes.items():
+            if len(flags) != NUM_COMMANDS:
+                raise ValueError(
+                    f"target commands: episode {episode} must have {NUM_COMMANDS} flags, found {len(flags)}"
+                )
+
+    def allowed(self, episode: int, valid: list[bool]) -> list[bool]:
+        """`valid` restricted to the commands that name the target in `episode` (`valid` if none would)."""
+        flags = self.episodes.get(int(episode))
+        if flags is None:
+            return list(valid)
+        allowed = [v and f for v, f in zip(valid, flags, strict=True)]
+        return allowed if any(allowed) else list(valid)
+
+    def renumbered(self, new_index: dict[int, int], total_episodes: int) -> TargetCommands:
+        """The flags of the episodes in `new_index`, under their new indices (a merge or a deletion)."""
+        return TargetCommands(
+            episodes={new_index[e]: flags for e, flags in self.episodes.items() if e in new_index},
+            total_episodes=total_episodes,
+        )
+
+    def to_dict(self) -> dict:
+        return {
+            "format": TARGET_COMMANDS_FORMAT,
+            "order": list(COMMAND_ORDER),
+            "total_episodes": self.total_episodes,
+            # One string of 0/1 per episode keeps the file small and readable.
+            "episodes": {
+                str(e): "".join("1" if f else "0" for f in flags) for e, flags in self.episodes.items()
+            },
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "<dict>") -> TargetCommands:
+        if data.get("format") != TARGET_COMMANDS_FORMAT:
+            raise ValueError(
+                f"{source}: 'format' must be {TARGET_COMMANDS_FORMAT!r}, found {data.get('format')!r}"
+            )
+        if list(data.get("order", [])) != list(COMMAND_ORDER):
+            raise ValueError(f"{source}: 'order' must be {list(COMMAND_ORDER)}, found {data.get('order')}")
+        episodes = {}
+        for episode, flags in data.get("episodes", {}).items():
+            if len(flags) != NUM_COMMANDS or set(flags) - {"0", "1"}:
+                raise ValueError(
+                    f"{source}: episode {episode}: expected {NUM_COMMANDS} characters 0 or 1, found {flags!r}"
+                )
+            episodes[int(episode)] = [f == "1" for f in flags]
+        return cls(episodes=episodes, total_episodes=int(data.get("total_episodes", 0)))
+
+    def save(self, root: str | Path) -> Path:
+        """Writes ``meta/fuse_target_commands.json`` under the data set `root`."""
+        path = Path(root) / TARGET_COMMANDS_PATH
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.to_dict(), indent=1))
+        return path
+
+    @classmethod
+    def from_dataset_root(cls, root: str | Path | None) -> TargetCommands | None:
+        """The file under `root`, checked against the data set's episode count; None when there is none.
+
+        Raises:
+            ValueError: The file was written for another number of episodes than ``meta/info.json`` has
+                (the data set was edited by a tool that does not carry it).
+        """
+        if root is None or not (Path(root) / TARGET_COMMANDS_PATH).is_file():
+            return None
+        path = Path(root) / TARGET_COMMANDS_PATH
+        commands = cls.from_dict(json.loads(path.read_text()), source=str(path))
+        info = Path(root) / "meta" / "info.json"
+        if info.is_file():
+            total = json.loads(info.read_text()).get("total_episodes")
+            if total != commands.total_episodes:
+                raise ValueError(
+                    f"{path}: written for {commands.total_episodes} episodes, but {info} has {total}; the "
+                    f"data set was edited without it (delete the file to sample from every valid command)"
+                )
+        return commands
+
+
 def sample_instruction(
-    entry: InstructionEntry, rng: random.Random, rephrase_prob: float = 0.5
+    entry: InstructionEntry,
+    rng: random.Random,
+    rephrase_prob: float = 0.5,
+    allowed: list[bool] | None = None,
 ) -> tuple[int, str]:
     """Draws the action-loss instruction of one training frame.
 
-    Uniform over the entry's valid modal commands; the chosen command is replaced by one of its
+    Uniform over the entry's valid modal commands (or over `allowed`, the valid ones that name the target
+    in the frame's episode, `TargetCommands.allowed`); the chosen command is replaced by one of its
     rephrasings with probability `rephrase_prob` (when it has any).
 
     Returns:
         The command index (in `COMMAND_ORDER`) and the text.
     """
-    choices = [i for i, ok in enumerate(entry.valid) if ok]
+    choices = [i for i, ok in enumerate(entry.valid if allowed is None else allowed) if ok]
     index = rng.choice(choices)
     text = entry.commands[index]
     if entry.rephrasings[index] and rng.random() < rephrase_prob:

@@ -341,7 +341,7 @@ def convert_to_sensor_files(
     from lerobot.datasets.dataset_tools import remove_feature
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from lerobot_fuse.language import LANGUAGE_TABLE_PATH
+    from lerobot_fuse.language import LANGUAGE_TABLE_PATH, TARGET_COMMANDS_PATH
 
     source, output = Path(source), Path(output)
     if is_sensor_files_dataset(source):
@@ -371,8 +371,9 @@ def convert_to_sensor_files(
                 else:
                     values[key] = np.stack([np.asarray(v) for v in rows[key]])
             files.write_episode(int(episode), values)
-    if (source / LANGUAGE_TABLE_PATH).is_file():
-        shutil.copy2(source / LANGUAGE_TABLE_PATH, output / LANGUAGE_TABLE_PATH)
+    for meta_file in (LANGUAGE_TABLE_PATH, TARGET_COMMANDS_PATH):
+        if (source / meta_file).is_file():
+            shutil.copy2(source / meta_file, output / meta_file)
     del converted  # written by LeRobot; the sensor files complete it
     return output
 
@@ -393,7 +394,8 @@ def aggregate_with_sensor_files(
     order, and each pair must agree in length and tasks. Inputs with no sensor files (vision-only, or
     the row layout) aggregate exactly as with `aggregate_datasets` alone; inputs that mix the two
     layouts are refused before anything is written. The inputs' ``meta/fuse_language.json`` tables
-    (keyed by task) are merged into one (`_merge_language_tables`).
+    (keyed by task) are merged into one (`_merge_language_tables`), and their per-episode
+    ``meta/fuse_target_commands.json`` flags renumbered the same way (`_merge_target_commands`).
 
     Args:
         repo_ids: Repo ids of the inputs (as `aggregate_datasets` takes them).
@@ -420,6 +422,7 @@ def aggregate_with_sensor_files(
     sources = _sensor_sources(roots)
     aggregate_datasets(list(repo_ids), aggr_repo_id, roots=roots, aggr_root=aggr_root, **aggregate_kwargs)
     _merge_language_tables(roots, aggr_root)
+    _merge_target_commands(roots, aggr_root)
     if not sources:
         return aggr_root
     inputs = [(files, row) for files in sources for row in _episode_table(files.root)]
@@ -457,6 +460,37 @@ def _merge_language_tables(roots: list[Path], target_root: Path) -> None:
         if isinstance(value, dict):
             merged.extra[key] = dict(sorted(value.items()))
     merged.save(target_root / LANGUAGE_TABLE_PATH)
+
+
+def _merge_target_commands(roots: list[Path], target_root: Path) -> None:
+    """Writes the inputs' ``meta/fuse_target_commands.json`` flags under the aggregated episode indices.
+
+    Episodes are paired as for the sensor files (inputs in turn, data order, length and tasks checked);
+    an input without the file leaves its episodes unflagged (they keep the table's validity). Nothing
+    is written when no input has the file.
+    """
+    from lerobot_fuse.language import TargetCommands
+
+    commands = [TargetCommands.from_dataset_root(root) for root in roots]
+    if all(c is None for c in commands):
+        return
+    inputs = [(_Root(root), row) for root in roots for row in _episode_table(root)]
+    targets = _episode_table(target_root)
+    mapping = _match_episodes("aggregate_with_sensor_files", inputs, target_root, targets)
+    merged = TargetCommands(total_episodes=len(targets))
+    flags_of = {root: c for root, c in zip(roots, commands, strict=True) if c is not None}
+    for (source, episode), destination in mapping:
+        flags = flags_of.get(source.root, TargetCommands()).episodes.get(episode)
+        if flags is not None:
+            merged.episodes[destination] = flags
+    merged.save(target_root)
+
+
+@dataclass(frozen=True)
+class _Root:
+    """A source named by its root only (`_match_episodes` names sources by their ``root``)."""
+
+    root: Path
 
 
 def _sensor_sources(roots: list[Path]) -> list[SensorFiles]:
@@ -508,7 +542,8 @@ def _match_episodes(
 
     Args:
         operation: The caller's name, for the errors.
-        sources: (source files, source ``meta/episodes`` row) in the order the new episodes follow.
+        sources: (source, source ``meta/episodes`` row) in the order the new episodes follow; a source is
+            anything with a ``root`` (its `SensorFiles`, or `_Root`).
         target_root: Root of the data set LeRobot wrote.
         targets: The new ``meta/episodes`` rows, in the same order.
 
@@ -564,16 +599,22 @@ def _carry_kept_episodes(operation: str, source: SensorFiles, kept: list[int], t
 
     LeRobot's `delete_episodes` and `split_dataset` number the kept episodes 0, 1, ... in order of
     their original index; the new ``meta/episodes`` is read and checked against that (length, tasks).
-    The language table (keyed by task) is copied as it is.
+    The language table (keyed by task) is copied as it is; the per-episode target commands are
+    renumbered with the files.
     """
-    from lerobot_fuse.language import LANGUAGE_TABLE_PATH
+    from lerobot_fuse.language import LANGUAGE_TABLE_PATH, TargetCommands
 
     rows = {int(row["episode_index"]): row for row in _episode_table(source.root)}
     sources = [(source, rows[episode]) for episode in sorted(kept)]
     targets = sorted(_episode_table(target_root), key=lambda row: row["episode_index"])
-    _carry_sensor_files(_match_episodes(operation, sources, target_root, targets), target_root)
+    mapping = _match_episodes(operation, sources, target_root, targets)
+    _carry_sensor_files(mapping, target_root)
     if (source.root / LANGUAGE_TABLE_PATH).is_file():
         shutil.copy2(source.root / LANGUAGE_TABLE_PATH, target_root / LANGUAGE_TABLE_PATH)
+    commands = TargetCommands.from_dataset_root(source.root)
+    if commands is not None:
+        new_index = {episode: destination for (_, episode), destination in mapping}
+        commands.renumbered(new_index, len(targets)).save(target_root)
 
 
 def delete_episodes_with_sensor_files(

@@ -31,7 +31,7 @@ from torch import Tensor
 
 from lerobot_fuse.encoders import LogMelSpectrogram, background_subtract
 from lerobot_fuse.history import FuseHistoryProcessorStep
-from lerobot_fuse.language import LanguageTable, sample_instruction
+from lerobot_fuse.language import TARGET_COMMANDS_PATH, LanguageTable, TargetCommands, sample_instruction
 from lerobot_fuse.policy.configuration_fuse import FuseConfig
 from lerobot_fuse.policy.input_checks import check_finite as _check_finite
 from lerobot_fuse.policy.input_checks import input_check_step
@@ -69,7 +69,10 @@ class FuseLanguageProcessorStep(ProcessorStep):
 
     A transition that carries actions is a training (or offline evaluation) transition: its `task` is
     replaced by a command drawn uniformly from the task's valid modal commands (rephrased with
-    probability `rephrase_prob`), and the 9 modal commands are tokenised for the auxiliary losses. A
+    probability `rephrase_prob`), and the 9 modal commands are tokenised for the auxiliary losses. Where
+    the data set says which commands single out the target in each episode's scene
+    (``meta/fuse_target_commands.json``, `TargetCommands`), only those are drawn; the auxiliary losses
+    keep every valid command (a true description stays a positive even where it is ambiguous). A
     transition without actions (acting in an environment) keeps its instruction as given, and gets its
     modal commands only with `commands_at_inference` (what `match_source='generative'` reads).
 
@@ -81,6 +84,8 @@ class FuseLanguageProcessorStep(ProcessorStep):
         sample_instructions: Whether to sample at all (False keeps the simple instruction).
         seed: Seed of the sampler.
         commands_at_inference: Also tokenise the modal commands of a transition without actions.
+        dataset_root: The training data set's root, read for its target commands (not saved: a
+            checkpoint finetuned elsewhere gets its new data set's, `lerobot_fuse.training_dataset`).
     """
 
     language_table: dict = field(default_factory=dict)
@@ -90,7 +95,9 @@ class FuseLanguageProcessorStep(ProcessorStep):
     sample_instructions: bool = True
     seed: int = 0
     commands_at_inference: bool = False
+    dataset_root: str | None = None
     _table: LanguageTable = field(init=False, repr=False)
+    _target_commands: TargetCommands | None = field(default=None, init=False, repr=False)
     _tokenizer: Any = field(default=None, init=False, repr=False)
     _rng: random.Random = field(init=False, repr=False)
     _encoded: dict = field(default_factory=dict, init=False, repr=False)
@@ -106,9 +113,17 @@ class FuseLanguageProcessorStep(ProcessorStep):
         # Rebuilt from a checkpoint by `lerobot-train --policy.path` on another data set: that data set's
         # tasks join the saved table (saved entries kept), so its frames keep their modal commands.
         added = 0
-        for task, entry in LanguageTable.from_dataset_root(
-            take_training_dataset_root("language")
-        ).instructions.items():
+        training_root = take_training_dataset_root("language")
+        if training_root is not None:
+            self.dataset_root = training_root
+        self._target_commands = TargetCommands.from_dataset_root(self.dataset_root)
+        if self._target_commands is not None:
+            logging.info(
+                "language step: the action loss draws only commands that name the target (%d episodes of %s)",
+                len(self._target_commands.episodes),
+                self.dataset_root,
+            )
+        for task, entry in LanguageTable.from_dataset_root(training_root).instructions.items():
             if task not in self._table.instructions:
                 self._table.add(task, entry)
                 added += 1
@@ -139,6 +154,22 @@ class FuseLanguageProcessorStep(ProcessorStep):
             self._encoded[task] = (encoded["input_ids"], encoded["attention_mask"].bool())
         return self._encoded[task]
 
+    def _allowed_commands(self, entries: list, episode_index: Any) -> list[list[bool] | None]:
+        """Per frame, the valid commands that name the target in its episode (None: every valid one)."""
+        if self._target_commands is None:
+            return [None] * len(entries)
+        if episode_index is None:
+            raise KeyError(
+                f"language step: {TARGET_COMMANDS_PATH} under {self.dataset_root} needs each training "
+                "frame's 'episode_index', which the batch lacks"
+            )
+        episodes = torch.as_tensor(episode_index).reshape(-1).tolist()
+        if len(episodes) != len(entries):
+            raise ValueError(
+                f"language step: {len(entries)} tasks but {len(episodes)} episode indices in the batch"
+            )
+        return [self._target_commands.allowed(ep, e.valid) for ep, e in zip(episodes, entries, strict=True)]
+
     def __call__(self, transition: dict) -> dict:
         complementary = dict(transition.get(TransitionKey.COMPLEMENTARY_DATA) or {})
         task = complementary.get("task")
@@ -149,7 +180,11 @@ class FuseLanguageProcessorStep(ProcessorStep):
         entries = [self._table.entry(t) for t in simple_tasks]
         indices, instructions = [0] * len(entries), list(simple_tasks)
         if training and self.sample_instructions:
-            drawn = [sample_instruction(e, self._rng, self.rephrase_prob) for e in entries]
+            allowed = self._allowed_commands(entries, complementary.get("episode_index"))
+            drawn = [
+                sample_instruction(e, self._rng, self.rephrase_prob, a)
+                for e, a in zip(entries, allowed, strict=True)
+            ]
             indices = [i for i, _ in drawn]
             instructions = [text for _, text in drawn]
         if training:  # acting keeps the instruction exactly as given
@@ -397,6 +432,7 @@ def make_fuse_pre_post_processors(
             rephrase_prob=config.rephrase_prob,
             sample_instructions=config.sample_instructions,
             commands_at_inference=config.reads_commands_when_acting,
+            dataset_root=dataset_root,
         ),
         *text_steps,
         steps.to_device,

@@ -2,8 +2,9 @@
 
 The multisensory variant carries every key of DESIGN section 3 that the simulator has (cameras as
 video, tactile frames and their backgrounds lossless, the trailing audio window, the microphone bit,
-state, action, the simple instruction as `task`) and writes `meta/fuse_language.json`. By default the
-tactile frames, backgrounds and audio go to sensor files beside the parquet rows
+state, action, the simple instruction as `task`) and writes `meta/fuse_language.json` and
+`meta/fuse_target_commands.json` (which commands single out the target in each episode's scene). By
+default the tactile frames, backgrounds and audio go to sensor files beside the parquet rows
 (`lerobot_fuse.sensor_files`: one array per episode and key, the audio as its sample stream); the
 `rows` layout keeps them as parquet columns, as earlier versions did.
 The vision-only variant, for pretraining a backbone on the same scenes, keeps cameras, state, action
@@ -25,7 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_fuse.language import LANGUAGE_TABLE_PATH, NUM_COMMANDS, InstructionEntry, LanguageTable, rephrase
+from lerobot_fuse.language import (
+    LANGUAGE_TABLE_PATH,
+    NUM_COMMANDS,
+    InstructionEntry,
+    LanguageTable,
+    TargetCommands,
+    rephrase,
+)
 from lerobot_fuse.sensor_files import SensorFiles, default_sensor_keys, split_features
 from lerobot_fuse.sim.env import ACTION_DIM, FPS, FuseSimEnv
 from lerobot_fuse.sim.env_config import AUDIO_KEYS, TACTILE_KEYS
@@ -341,6 +349,7 @@ def record_dataset(
         SensorFiles.write_meta(root, file_features, FPS)
         sensor_files = SensorFiles(root)
     language: dict[str, InstructionEntry] = {}
+    target_commands: dict[int, list[bool]] = {}  # which commands name the target, per episode
     start = time.perf_counter()
     frames_written = failed = attempt = policy_successes = written = 0
     bar = tqdm(total=episodes, desc=f"recording fuse_sim/{task}", unit="episode", disable=not progress)
@@ -401,6 +410,8 @@ def record_dataset(
                     )
                 frames_written += len(frames)
                 written += 1
+                if env.scene.unique_commands:
+                    target_commands[dataset.meta.total_episodes - 1] = list(env.scene.unique_commands)
             if not vision_only:
                 merge_entry(language, env.scene.language_entry(), simple)
             recorded += 1
@@ -409,6 +420,7 @@ def record_dataset(
     if not vision_only:
         table = LanguageTable(instructions=language, extra={"generator": "fuse_sim", "sim_task": task})
         table.save(root / LANGUAGE_TABLE_PATH)
+        TargetCommands(episodes=target_commands, total_episodes=written).save(root)
     seconds = time.perf_counter() - start
     logging.getLogger(__name__).info(
         "wrote %d episodes (%d frames, %d failed attempts skipped) to %s in %.1f s",
