@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from lerobot_fuse.language import TargetCommands
 from lerobot_fuse.recipes.evaluation import two_stage_summary
 from lerobot_fuse.recipes.reproduce import (
     CONDITIONS,
@@ -88,6 +89,10 @@ def test_every_stage_ran_and_left_its_outputs(tiny_run):
     language = json.loads((tiny_run / "data/multisensory/meta/fuse_language.json").read_text())
     tasks = language["instructions"]
     assert any(t.startswith("Push the") for t in tasks) and any(t.startswith("Grab the") for t in tasks)
+    # Which commands name the target, for every merged episode (renumbered with the files).
+    assert sorted(TargetCommands.from_dataset_root(tiny_run / "data/multisensory").episodes) == list(
+        range(total)
+    )
     # Stage 3: one lerobot-eval per condition and setting, with the episodes asked for.
     for condition in CONDITIONS:
         for setting in EVAL_SETTINGS:
