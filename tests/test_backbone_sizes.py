@@ -59,6 +59,15 @@ def test_grounding_examples_name_a_visible_target_and_its_position():
     assert TABLE_HALF == 0.25
 
 
+def test_grounding_examples_name_targets_by_material_only_when_asked():
+    visual = grounding_examples(np.random.default_rng(3), 60)["task"]
+    both = grounding_examples(np.random.default_rng(3), 60, commands="visual_tactile")["task"]
+    assert not any("feels" in t for t in visual) and any("looks" in t for t in visual)
+    assert any("feels" in t for t in both) and not any("sounds" in t or "plays" in t for t in both)
+    with pytest.raises(ValueError, match="'commands' must be one of .* found 'audio'"):
+        grounding_examples(np.random.default_rng(3), 2, commands="audio")
+
+
 def test_grounding_examples_show_the_target_up_close_to_the_wrist_camera():
     from lerobot_fuse.sim.rendering import TABLE_RGB, TRAY_RGB
 

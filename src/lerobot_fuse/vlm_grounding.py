@@ -64,11 +64,26 @@ STATE_READ_DIMS = 3  # the state read-out asks for the gripper's x, y, z (the st
 TARGET_READ_DIMS = 2  # the target read-out asks for the target's table x, y
 
 
-def grounding_examples(rng: np.random.Generator, count: int, camera_size: int = 64) -> dict:
+GROUNDING_COMMANDS = ("visual", "visual_tactile")
+# Commands a camera can resolve, per `grounding_examples(commands=...)`: in `fuse_sim` a material mostly
+# comes with a shape and size (`sim/objects.py`), sounds have no look.
+_LOOKABLE = {
+    "visual": ("visual",),
+    "visual_tactile": ("visual", "tactile", "visual,tactile"),
+}
+
+
+def grounding_examples(
+    rng: np.random.Generator, count: int, camera_size: int = 64, commands: str = "visual"
+) -> dict:
     """`count` (camera images, command, target x, y) examples from random `fuse_sim` scenes.
 
-    Commands are the scene's simple instruction, or its visual one where that alone singles out the
-    target (both name what a camera can see). In `APPROACH_SHARE` of the examples the gripper has moved
+    Commands are the scene's simple instruction in half the examples; in the others, with `commands=
+    "visual"`, its visual one where that alone singles out the target (both name what a camera can see);
+    with `"visual_tactile"`, one drawn among its visual, tactile and visual+tactile commands that single
+    out the target, so the VLM also learns the material words the tactile commands use (a frozen VLM
+    grounded on visual words only gives the expert nothing for them: docs/reproduce.md, "`--scale cpu`, a
+    second run"). In `APPROACH_SHARE` of the examples the gripper has moved
     low over the target, as in a grasp's approach, so the wrist camera sees it up close; in the others
     it has made up to three random moves from home above the table.
 
@@ -82,13 +97,17 @@ def grounding_examples(rng: np.random.Generator, count: int, camera_size: int = 
     from lerobot_fuse.language import COMMAND_ORDER
     from lerobot_fuse.sim.env import FuseSimEnv
 
+    if commands not in GROUNDING_COMMANDS:
+        raise ValueError(
+            f"grounding_examples: 'commands' must be one of {GROUNDING_COMMANDS}, found {commands!r}"
+        )
+    lookable = [COMMAND_ORDER.index(name) for name in _LOOKABLE[commands]]
     envs = {
         task: FuseSimEnv(
             task=task, sensors="vision", objects="all", camera_height=camera_size, camera_width=camera_size
         )
         for task in GROUNDING_TASKS
     }
-    visual = COMMAND_ORDER.index("visual")
     frames = []
     for _ in range(count):
         env = envs[GROUNDING_TASKS[int(rng.integers(len(GROUNDING_TASKS)))]]
@@ -104,8 +123,11 @@ def grounding_examples(rng: np.random.Generator, count: int, camera_size: int = 
                 observation = _move_open(env, np.array([*rng.uniform(-0.05, 0.05, 2), 0.0]))
         scene = env.scene
         command = scene.simple_instruction
-        if scene.unique_commands and scene.unique_commands[visual] and rng.random() < 0.5:
-            command = scene.commands[visual]
+        naming = [i for i in lookable if scene.unique_commands and scene.unique_commands[i]]
+        if naming and rng.random() < 0.5:
+            # One draw only where there is a choice, so `commands="visual"` replays the scenes of before.
+            index = naming[int(rng.integers(len(naming)))] if len(naming) > 1 else naming[0]
+            command = scene.commands[index]
         frames.append(frame_example(env, observation, command))
     return stack_examples(frames)
 
@@ -335,6 +357,7 @@ def pretrain_grounding(
     real_state: bool = True,
     state_readout_weight: float = 1.0,
     target_readout_weight: float = 0.0,
+    commands: str = "visual",
 ) -> dict[str, float]:
     """Grounding-pretrains the VLM of a `make-tiny-backbone` checkpoint in place.
 
@@ -364,6 +387,9 @@ def pretrain_grounding(
             chance whenever that camera did not see the target: docs/reproduce.md row 50). Measured at
             weight 1 on one backbone seed (row 54): read to 7.5 cm on held-out scenes, and the policy on
             it did worse (24% against 34%), so it stays off.
+        commands: Which commands name the target besides the simple instruction (`grounding_examples`):
+            "visual" (the default, as measured in docs/reproduce.md) or "visual_tactile" (also the
+            material words; not yet measured).
 
     The VLM and the backbone checkpoint are rewritten in place; the heads, the state read-out and the
     grounding scenes' state statistics are written to `HEADS_FILE` beside them.
@@ -430,7 +456,7 @@ def pretrain_grounding(
         lambda s: min(1.0, (s + 1) / warmup) * 0.5 * (1 + np.cos(np.pi * min(1.0, s / max(1, steps)))),
     )
     rng = np.random.default_rng(seed)
-    held_out = grounding_examples(np.random.default_rng(seed + 1), eval_examples, camera_size)
+    held_out = grounding_examples(np.random.default_rng(seed + 1), eval_examples, camera_size, commands)
     state_stats = None
     if real_state:
         states = torch.from_numpy(held_out["observation.state"])
@@ -501,7 +527,7 @@ def pretrain_grounding(
     bar = tqdm(range(steps), desc="grounding pretraining", disable=not progress)
     for _ in bar:
         batch = _to_policy_batch(
-            grounding_examples(rng, batch_size, camera_size),
+            grounding_examples(rng, batch_size, camera_size, commands),
             tokenizer,
             config.max_state_dim,
             config.tokenizer_max_length,

@@ -351,6 +351,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="then pretrain the VLM to point at named objects in fuse_sim scenes for this many steps "
         "(the stand-in for a VLM's image-text pretraining; see lerobot_fuse.vlm_grounding)",
     )
+    parser.add_argument(
+        "--grounding-commands",
+        choices=["visual", "visual_tactile"],
+        default="visual",
+        help="commands the grounding names targets with besides the simple instruction: visual ones, or "
+        "visual, tactile and visual+tactile ones (the material words too; not yet measured)",
+    )
     parser.set_defaults(func=_run)
 
 
@@ -363,7 +370,9 @@ def _run(args: argparse.Namespace) -> int:
     if args.grounding_steps > 0:
         from lerobot_fuse.vlm_grounding import pretrain_grounding
 
-        result = pretrain_grounding(args.out_dir, steps=args.grounding_steps, seed=args.seed)
+        result = pretrain_grounding(
+            args.out_dir, steps=args.grounding_steps, seed=args.seed, commands=args.grounding_commands
+        )
         # Kept beside the checkpoint (as `reproduce` keeps it) and shown: the run is minutes long.
         (Path(args.out_dir) / GROUNDING_RESULT).write_text(json.dumps(result, indent=2))
         print(json.dumps(result, indent=2))
