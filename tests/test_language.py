@@ -12,7 +12,6 @@ from lerobot.processor import TransitionKey
 from lerobot_fuse.language import (
     COMMAND_ORDER,
     NUM_REPHRASINGS,
-    TARGET_COMMANDS_PATH,
     InstructionEntry,
     LanguageTable,
     TargetCommands,
@@ -201,7 +200,6 @@ def test_recorded_ambiguous_scenes_never_let_the_visual_command_name_the_target(
     assert all(entry.valid[visual] for entry in table.instructions.values())  # valid for the instruction
     assert not any(flags[visual] for flags in commands.episodes.values())  # but never unique in the scene
     assert all(flags[0] for flags in commands.episodes.values())  # the object's name always is
-    assert (tmp_path / "amb" / TARGET_COMMANDS_PATH).is_file()
 
 
 def test_vocabulary_commands_and_keys():

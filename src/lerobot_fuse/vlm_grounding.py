@@ -64,13 +64,13 @@ STATE_READ_DIMS = 3  # the state read-out asks for the gripper's x, y, z (the st
 TARGET_READ_DIMS = 2  # the target read-out asks for the target's table x, y
 
 
-GROUNDING_COMMANDS = ("visual", "visual_tactile")
 # Commands a camera can resolve, per `grounding_examples(commands=...)`: in `fuse_sim` a material mostly
 # comes with a shape and size (`sim/objects.py`), sounds have no look.
 _LOOKABLE = {
     "visual": ("visual",),
     "visual_tactile": ("visual", "tactile", "visual,tactile"),
 }
+GROUNDING_COMMANDS = tuple(_LOOKABLE)
 
 
 def grounding_examples(
@@ -389,7 +389,8 @@ def pretrain_grounding(
             it did worse (24% against 34%), so it stays off.
         commands: Which commands name the target besides the simple instruction (`grounding_examples`):
             "visual" (the default, as measured in docs/reproduce.md) or "visual_tactile" (also the
-            material words; not yet measured).
+            material words; not in the recipe, only a first look without DAgger: docs/reproduce.md,
+            "`--scale cpu`, a second run").
 
     The VLM and the backbone checkpoint are rewritten in place; the heads, the state read-out and the
     grounding scenes' state statistics are written to `HEADS_FILE` beside them.

@@ -356,7 +356,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         choices=["visual", "visual_tactile"],
         default="visual",
         help="commands the grounding names targets with besides the simple instruction: visual ones, or "
-        "visual, tactile and visual+tactile ones (the material words too; not yet measured)",
+        "visual, tactile and visual+tactile ones (the material words too; not in the recipe yet)",
     )
     parser.set_defaults(func=_run)
 
