@@ -332,6 +332,7 @@ def test_make_tiny_backbone_cli_keeps_and_prints_the_grounding_result(tmp_path, 
     assert main(["make-tiny-backbone", str(directory), "--size", "cpu", "--grounding-steps", "2"]) == 0
     saved = json.loads((directory / GROUNDING_RESULT).read_text())
     assert {"accuracy_after", "wrist_pixel_error_after"} <= set(saved) and saved["seconds"] > 0
+    assert saved["commands"] == "visual"
     printed = capsys.readouterr().out
     assert json.loads(printed[printed.rindex("{\n") :]) == saved
 

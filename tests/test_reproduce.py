@@ -124,7 +124,8 @@ def test_every_stage_ran_and_left_its_outputs(tiny_run):
         assert info["dagger_round1"][key] == info["vision"][key] + info["parts/dagger_round1"][key]
     grounding = json.loads((tiny_run / "backbone/grounding.json").read_text())
     metrics = {"accuracy_before", "accuracy_after", "pixel_error_before", "pixel_error_after"}
-    assert set(grounding) == metrics | {f"wrist_{m}" for m in metrics} | {"seconds"}
+    assert set(grounding) == metrics | {f"wrist_{m}" for m in metrics} | {"seconds", "commands"}
+    assert grounding["commands"] == "visual"
     two_stage = json.loads((tiny_run / "two_stage/fuse.json").read_text())
     assert two_stage["n_episodes"] == 1 and len(two_stage["episodes"]) == 1
     # Stage 4: every description of the held-out frames was scored against a valid command.
@@ -206,6 +207,20 @@ def test_small_scale_reports_the_bag_comparison_alone(tiny_run, tmp_path):
     assert "400 in-order demonstrations" in text and "each trained 2000 + 2000 steps at batch 16" in text
     assert (out / "results.png").read_bytes() == (out / "bag/bag_match.png").read_bytes()
     assert json.loads((out / "results.json").read_text())["bag"]["policies"]["fuse"]["n"] == 1
+
+
+def test_the_backbone_is_grounded_on_the_scales_commands(tmp_path):
+    from dataclasses import replace
+
+    from lerobot_fuse.recipes.reproduce import _make_backbone
+
+    # A value the grounding does not know reaches it (and is refused there by name): the field is passed.
+    with pytest.raises(ValueError, match="found 'audio'"):
+        _make_backbone(Run(replace(SCALES["tiny"], grounding_commands="audio"), tmp_path / "audio"))
+    run = Run(replace(SCALES["tiny"], grounding_commands="visual_tactile"), tmp_path / "visual_tactile")
+    _make_backbone(run)
+    assert json.loads((run.backbone / "grounding.json").read_text())["commands"] == "visual_tactile"
+    assert (run.backbone / ".complete").is_file()
 
 
 def test_a_scale_refuses_stages_it_does_not_run(tmp_path):

@@ -361,6 +361,17 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=_run)
 
 
+def save_grounding_result(directory: str | Path, result: dict[str, float], commands: str) -> dict:
+    """Writes `pretrain_grounding`'s measurements and the commands it grounded on to `GROUNDING_RESULT`.
+
+    Returns:
+        What was written: `result` plus "commands".
+    """
+    saved = {**result, "commands": commands}
+    (Path(directory) / GROUNDING_RESULT).write_text(json.dumps(saved, indent=2))
+    return saved
+
+
 def _run(args: argparse.Namespace) -> int:
     if args.grounding_steps > 0 and args.backbone != "smolvla":
         raise SystemExit("--grounding-steps: only the SmolVLA backbone has a grounding pretraining")
@@ -374,6 +385,6 @@ def _run(args: argparse.Namespace) -> int:
             args.out_dir, steps=args.grounding_steps, seed=args.seed, commands=args.grounding_commands
         )
         # Kept beside the checkpoint (as `reproduce` keeps it) and shown: the run is minutes long.
-        (Path(args.out_dir) / GROUNDING_RESULT).write_text(json.dumps(result, indent=2))
-        print(json.dumps(result, indent=2))
+        saved = save_grounding_result(args.out_dir, result, args.grounding_commands)
+        print(json.dumps(saved, indent=2))
     return 0

@@ -204,7 +204,7 @@ def _make_backbone(run: Run, path: Path | None = None, grounding_steps: int | No
 
     A backbone without its completion marker (an interrupted grounding) is rebuilt.
     """
-    from lerobot_fuse.backbones.tiny_backbone import GROUNDING_RESULT, make_tiny_backbone
+    from lerobot_fuse.backbones.tiny_backbone import make_tiny_backbone, save_grounding_result
     from lerobot_fuse.sim.env import STATE_DIM
 
     path = run.backbone if path is None else path
@@ -223,8 +223,8 @@ def _make_backbone(run: Run, path: Path | None = None, grounding_steps: int | No
     if steps:
         from lerobot_fuse.vlm_grounding import pretrain_grounding
 
-        result = pretrain_grounding(path, steps=steps)
-        (path / GROUNDING_RESULT).write_text(json.dumps(result, indent=2))
+        commands = run.scale.grounding_commands
+        save_grounding_result(path, pretrain_grounding(path, steps=steps, commands=commands), commands)
     marker.write_text("")
 
 

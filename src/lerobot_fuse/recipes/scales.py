@@ -26,6 +26,8 @@ class Scale:
             architecture of that size; "smolvla_base": the published checkpoint).
         grounding_steps: Steps of VLM grounding pretraining on simulator images before the
             behaviour-cloning pretraining (`lerobot_fuse.vlm_grounding`; 0: a random VLM).
+        grounding_commands: `pretrain_grounding`'s `commands`: "visual" (targets named by the simple and
+            the visual commands) or "visual_tactile" (the tactile and visual+tactile ones too).
         model_size: Recipe `model_size` of the FuSe encoders and heads.
         camera_size: Simulator camera side (the tiny VLM sees 64x64 images).
         warmup_steps: Learning-rate warmup of every run (the paper's 2k is longer than small runs).
@@ -74,6 +76,7 @@ class Scale:
     two_stage_episodes: int
     backbone: str = "tiny"
     grounding_steps: int = 0
+    grounding_commands: str = "visual"
     model_size: str = "tiny"
     camera_size: int = 64
     warmup_steps: int = 2000
