@@ -68,6 +68,22 @@ def test_grounding_examples_name_targets_by_material_only_when_asked():
         grounding_examples(np.random.default_rng(3), 2, commands="audio")
 
 
+def test_grounding_examples_rephrase_only_when_asked():
+    from lerobot_fuse.language import rephrase
+
+    plain = grounding_examples(np.random.default_rng(4), 40)["task"]
+    assert plain == grounding_examples(np.random.default_rng(4), 40, rephrase_prob=0.0)["task"]
+    assert all(t.startswith(("Grab the ", "Push the ")) for t in plain)
+    varied = grounding_examples(np.random.default_rng(4), 40, rephrase_prob=1.0)["task"]
+    # Each is one of the rephrasings FuSe's language table holds for the scene's own template command.
+    templates = {t for t in grounding_examples(np.random.default_rng(5), 400)["task"]}
+    known = {r for t in templates for r in rephrase(t)}
+    assert not any(t.startswith(("Grab the ", "Push the ")) for t in varied)
+    assert sum(t in known for t in varied) >= 30
+    with pytest.raises(ValueError, match="'rephrase_prob' must lie in \\[0, 1\\], found 1.5"):
+        grounding_examples(np.random.default_rng(4), 2, rephrase_prob=1.5)
+
+
 def test_grounding_examples_show_the_target_up_close_to_the_wrist_camera():
     from lerobot_fuse.sim.rendering import TABLE_RGB, TRAY_RGB
 
@@ -332,7 +348,7 @@ def test_make_tiny_backbone_cli_keeps_and_prints_the_grounding_result(tmp_path, 
     assert main(["make-tiny-backbone", str(directory), "--size", "cpu", "--grounding-steps", "2"]) == 0
     saved = json.loads((directory / GROUNDING_RESULT).read_text())
     assert {"accuracy_after", "wrist_pixel_error_after"} <= set(saved) and saved["seconds"] > 0
-    assert saved["commands"] == "visual"
+    assert saved["commands"] == "visual" and saved["rephrase_prob"] == 0.0
     printed = capsys.readouterr().out
     assert json.loads(printed[printed.rindex("{\n") :]) == saved
 

@@ -124,8 +124,9 @@ def test_every_stage_ran_and_left_its_outputs(tiny_run):
         assert info["dagger_round1"][key] == info["vision"][key] + info["parts/dagger_round1"][key]
     grounding = json.loads((tiny_run / "backbone/grounding.json").read_text())
     metrics = {"accuracy_before", "accuracy_after", "pixel_error_before", "pixel_error_after"}
-    assert set(grounding) == metrics | {f"wrist_{m}" for m in metrics} | {"seconds", "commands"}
-    assert grounding["commands"] == "visual"
+    settings = {"commands": "visual", "rephrase_prob": 0.0}
+    assert set(grounding) == metrics | {f"wrist_{m}" for m in metrics} | {"seconds", *settings}
+    assert {key: grounding[key] for key in settings} == settings
     two_stage = json.loads((tiny_run / "two_stage/fuse.json").read_text())
     assert two_stage["n_episodes"] == 1 and len(two_stage["episodes"]) == 1
     # Stage 4: every description of the held-out frames was scored against a valid command.
@@ -217,9 +218,11 @@ def test_the_backbone_is_grounded_on_the_scales_commands(tmp_path):
     # A value the grounding does not know reaches it (and is refused there by name): the field is passed.
     with pytest.raises(ValueError, match="found 'audio'"):
         _make_backbone(Run(replace(SCALES["tiny"], grounding_commands="audio"), tmp_path / "audio"))
-    run = Run(replace(SCALES["tiny"], grounding_commands="visual_tactile"), tmp_path / "visual_tactile")
+    scale = replace(SCALES["tiny"], grounding_commands="visual_tactile", grounding_rephrase_prob=0.5)
+    run = Run(scale, tmp_path / "visual_tactile")
     _make_backbone(run)
-    assert json.loads((run.backbone / "grounding.json").read_text())["commands"] == "visual_tactile"
+    saved = json.loads((run.backbone / "grounding.json").read_text())
+    assert saved["commands"] == "visual_tactile" and saved["rephrase_prob"] == 0.5
     assert (run.backbone / ".complete").is_file()
 
 

@@ -74,7 +74,11 @@ GROUNDING_COMMANDS = tuple(_LOOKABLE)
 
 
 def grounding_examples(
-    rng: np.random.Generator, count: int, camera_size: int = 64, commands: str = "visual"
+    rng: np.random.Generator,
+    count: int,
+    camera_size: int = 64,
+    commands: str = "visual",
+    rephrase_prob: float = 0.0,
 ) -> dict:
     """`count` (camera images, command, target x, y) examples from random `fuse_sim` scenes.
 
@@ -85,7 +89,9 @@ def grounding_examples(
     grounded on visual words only gives the expert nothing for them: docs/reproduce.md, "`--scale cpu`, a
     second run"). In `APPROACH_SHARE` of the examples the gripper has moved
     low over the target, as in a grasp's approach, so the wrist camera sees it up close; in the others
-    it has made up to three random moves from home above the table.
+    it has made up to three random moves from home above the table. With `rephrase_prob` > 0 the command
+    is replaced by one of its rephrasings (`language.rephrase`, the ones FuSe's action loss draws) with that
+    probability, so a frozen VLM also points from "Could you fetch the blue paper?".
 
     Returns:
         {"observation.images.<camera>": uint8 (count, H, W, 3), "task": list of str, "target": float32
@@ -94,13 +100,15 @@ def grounding_examples(
         bool (count,) whether it lies inside, "observation.state": float32 (count, 7) the robot state
         the policy would get with these images (`agent_pos`)}.
     """
-    from lerobot_fuse.language import COMMAND_ORDER
+    from lerobot_fuse.language import COMMAND_ORDER, rephrase
     from lerobot_fuse.sim.env import FuseSimEnv
 
     if commands not in GROUNDING_COMMANDS:
         raise ValueError(
             f"grounding_examples: 'commands' must be one of {GROUNDING_COMMANDS}, found {commands!r}"
         )
+    if not 0.0 <= rephrase_prob <= 1.0:
+        raise ValueError(f"grounding_examples: 'rephrase_prob' must lie in [0, 1], found {rephrase_prob}")
     lookable = [COMMAND_ORDER.index(name) for name in _LOOKABLE[commands]]
     envs = {
         task: FuseSimEnv(
@@ -128,6 +136,10 @@ def grounding_examples(
             # One draw only where there is a choice, so `commands="visual"` replays the scenes of before.
             index = naming[int(rng.integers(len(naming)))] if len(naming) > 1 else naming[0]
             command = scene.commands[index]
+        # No draw at 0, so the default replays the scenes of before.
+        if rephrase_prob > 0 and rng.random() < rephrase_prob:
+            variants = rephrase(command)
+            command = variants[int(rng.integers(len(variants)))]
         frames.append(frame_example(env, observation, command))
     return stack_examples(frames)
 
@@ -358,6 +370,7 @@ def pretrain_grounding(
     state_readout_weight: float = 1.0,
     target_readout_weight: float = 0.0,
     commands: str = "visual",
+    rephrase_prob: float = 0.0,
 ) -> dict[str, float]:
     """Grounding-pretrains the VLM of a `make-tiny-backbone` checkpoint in place.
 
@@ -391,6 +404,8 @@ def pretrain_grounding(
             "visual" (the default, as measured in docs/reproduce.md) or "visual_tactile" (also the
             material words; not in the recipe, only a first look without DAgger: docs/reproduce.md,
             "`--scale cpu`, a second run").
+        rephrase_prob: Share of the grounding commands replaced by one of their rephrasings (0: none, as
+            measured in docs/reproduce.md).
 
     The VLM and the backbone checkpoint are rewritten in place; the heads, the state read-out and the
     grounding scenes' state statistics are written to `HEADS_FILE` beside them.
@@ -457,7 +472,9 @@ def pretrain_grounding(
         lambda s: min(1.0, (s + 1) / warmup) * 0.5 * (1 + np.cos(np.pi * min(1.0, s / max(1, steps)))),
     )
     rng = np.random.default_rng(seed)
-    held_out = grounding_examples(np.random.default_rng(seed + 1), eval_examples, camera_size, commands)
+    held_out = grounding_examples(
+        np.random.default_rng(seed + 1), eval_examples, camera_size, commands, rephrase_prob
+    )
     state_stats = None
     if real_state:
         states = torch.from_numpy(held_out["observation.state"])
@@ -528,7 +545,7 @@ def pretrain_grounding(
     bar = tqdm(range(steps), desc="grounding pretraining", disable=not progress)
     for _ in bar:
         batch = _to_policy_batch(
-            grounding_examples(rng, batch_size, camera_size, commands),
+            grounding_examples(rng, batch_size, camera_size, commands, rephrase_prob),
             tokenizer,
             config.max_state_dim,
             config.tokenizer_max_length,

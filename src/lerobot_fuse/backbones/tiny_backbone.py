@@ -358,16 +358,25 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="commands the grounding names targets with besides the simple instruction: visual ones, or "
         "visual, tactile and visual+tactile ones (the material words too; not in the recipe yet)",
     )
+    parser.add_argument(
+        "--grounding-rephrase-prob",
+        type=float,
+        default=0.0,
+        help="share of the grounding commands replaced by one of their rephrasings, the ones FuSe's action "
+        "loss draws (default 0: none)",
+    )
     parser.set_defaults(func=_run)
 
 
-def save_grounding_result(directory: str | Path, result: dict[str, float], commands: str) -> dict:
-    """Writes `pretrain_grounding`'s measurements and the commands it grounded on to `GROUNDING_RESULT`.
+def save_grounding_result(
+    directory: str | Path, result: dict[str, float], commands: str, rephrase_prob: float
+) -> dict:
+    """Writes `pretrain_grounding`'s measurements and the language it grounded on to `GROUNDING_RESULT`.
 
     Returns:
-        What was written: `result` plus "commands".
+        What was written: `result` plus "commands" and "rephrase_prob".
     """
-    saved = {**result, "commands": commands}
+    saved = {**result, "commands": commands, "rephrase_prob": rephrase_prob}
     (Path(directory) / GROUNDING_RESULT).write_text(json.dumps(saved, indent=2))
     return saved
 
@@ -382,9 +391,15 @@ def _run(args: argparse.Namespace) -> int:
         from lerobot_fuse.vlm_grounding import pretrain_grounding
 
         result = pretrain_grounding(
-            args.out_dir, steps=args.grounding_steps, seed=args.seed, commands=args.grounding_commands
+            args.out_dir,
+            steps=args.grounding_steps,
+            seed=args.seed,
+            commands=args.grounding_commands,
+            rephrase_prob=args.grounding_rephrase_prob,
         )
         # Kept beside the checkpoint (as `reproduce` keeps it) and shown: the run is minutes long.
-        saved = save_grounding_result(args.out_dir, result, args.grounding_commands)
+        saved = save_grounding_result(
+            args.out_dir, result, args.grounding_commands, args.grounding_rephrase_prob
+        )
         print(json.dumps(saved, indent=2))
     return 0

@@ -223,8 +223,9 @@ def _make_backbone(run: Run, path: Path | None = None, grounding_steps: int | No
     if steps:
         from lerobot_fuse.vlm_grounding import pretrain_grounding
 
-        commands = run.scale.grounding_commands
-        save_grounding_result(path, pretrain_grounding(path, steps=steps, commands=commands), commands)
+        commands, rephrase_prob = run.scale.grounding_commands, run.scale.grounding_rephrase_prob
+        result = pretrain_grounding(path, steps=steps, commands=commands, rephrase_prob=rephrase_prob)
+        save_grounding_result(path, result, commands, rephrase_prob)
     marker.write_text("")
 
 

@@ -28,6 +28,8 @@ class Scale:
             behaviour-cloning pretraining (`lerobot_fuse.vlm_grounding`; 0: a random VLM).
         grounding_commands: `pretrain_grounding`'s `commands`: "visual" (targets named by the simple and
             the visual commands) or "visual_tactile" (the tactile and visual+tactile ones too).
+        grounding_rephrase_prob: `pretrain_grounding`'s `rephrase_prob`: the share of grounding commands
+            replaced by one of the rephrasings FuSe's action loss draws.
         model_size: Recipe `model_size` of the FuSe encoders and heads.
         camera_size: Simulator camera side (the tiny VLM sees 64x64 images).
         warmup_steps: Learning-rate warmup of every run (the paper's 2k is longer than small runs).
@@ -77,6 +79,7 @@ class Scale:
     backbone: str = "tiny"
     grounding_steps: int = 0
     grounding_commands: str = "visual"
+    grounding_rephrase_prob: float = 0.0
     model_size: str = "tiny"
     camera_size: int = 64
     warmup_steps: int = 2000
