@@ -401,11 +401,10 @@ def pretrain_grounding(
             weight 1 on one backbone seed (row 54): read to 7.5 cm on held-out scenes, and the policy on
             it did worse (24% against 34%), so it stays off.
         commands: Which commands name the target besides the simple instruction (`grounding_examples`):
-            "visual" (the default, as measured in docs/reproduce.md) or "visual_tactile" (also the
-            material words; not in the recipe, only a first look without DAgger: docs/reproduce.md,
-            "`--scale cpu`, a second run").
-        rephrase_prob: Share of the grounding commands replaced by one of their rephrasings (0: none, as
-            measured in docs/reproduce.md).
+            "visual" (the default, as in most of docs/reproduce.md) or "visual_tactile" (also the
+            material words; `--scale cpu`'s, with `rephrase_prob` 0.5: docs/reproduce.md, "`--scale cpu`,
+            a second run").
+        rephrase_prob: Share of the grounding commands replaced by one of their rephrasings (0: none).
 
     The VLM and the backbone checkpoint are rewritten in place; the heads, the state read-out and the
     grounding scenes' state statistics are written to `HEADS_FILE` beside them.

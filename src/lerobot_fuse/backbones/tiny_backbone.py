@@ -356,14 +356,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         choices=["visual", "visual_tactile"],
         default="visual",
         help="commands the grounding names targets with besides the simple instruction: visual ones, or "
-        "visual, tactile and visual+tactile ones (the material words too; not in the recipe yet)",
+        "visual, tactile and visual+tactile ones (the material words too; --scale cpu's)",
     )
     parser.add_argument(
         "--grounding-rephrase-prob",
         type=float,
         default=0.0,
         help="share of the grounding commands replaced by one of their rephrasings, the ones FuSe's action "
-        "loss draws (default 0: none)",
+        "loss draws (default 0: none; --scale cpu: 0.5)",
     )
     parser.set_defaults(func=_run)
 

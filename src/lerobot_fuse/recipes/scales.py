@@ -167,8 +167,9 @@ SCALES: dict[str, Scale] = {
     # VLM grounded where the expert reads it, pretrained on 400 demonstrations per task, then two DAgger
     # rounds on tabletop and a 4000-step training, scored replanning every step: the recipe of
     # docs/reproduce.md rows 63-71 (80% of new tabletop scenes over three backbones). That pretraining
-    # alone takes about 2 hours on 2 CPU cores, so this scale does not fit the 2-hour budget; it has not
-    # been run end to end with these settings. It was `--scale small` until 2026-12-24.
+    # alone takes about 2 hours on 2 CPU cores, so this scale does not fit the 2-hour budget. Its two runs
+    # (2026-12-24) grounded on the visual commands only; the grounding below has run the stages up to the
+    # vision-only and FuSe conditions only. It was `--scale small` until 2026-12-24.
     "cpu": Scale(
         name="cpu",
         vision_episodes=400,
@@ -184,6 +185,13 @@ SCALES: dict[str, Scale] = {
         two_stage_episodes=50,
         backbone="cpu",
         grounding_steps=1500,
+        # The VLM is a stand-in for one pretrained on the web, which would read material words and
+        # rephrasings too. Grounded on the visual commands only, FuSe (VLM frozen) fell from vision-only's
+        # level: the sampled commands it cannot read cost (docs/reproduce.md, "`--scale cpu`, a second
+        # run"). On one backbone seed, the whole recipe on this grounding gave FuSe 167/300 over six
+        # settings against 140/300 (tactile-only commands 22/50 against 6/50; buttons 29/50 against 34/50).
+        grounding_commands="visual_tactile",
+        grounding_rephrase_prob=0.5,
         warmup_steps=100,
         lr=1e-3,
         videos=1,
