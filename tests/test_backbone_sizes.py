@@ -75,8 +75,8 @@ def test_grounding_examples_rephrase_only_when_asked():
     assert plain == grounding_examples(np.random.default_rng(4), 40, rephrase_prob=0.0)["task"]
     assert all(t.startswith(("Grab the ", "Push the ")) for t in plain)
     varied = grounding_examples(np.random.default_rng(4), 40, rephrase_prob=1.0)["task"]
-    # Each is one of the rephrasings FuSe's language table holds for the scene's own template command.
-    templates = {t for t in grounding_examples(np.random.default_rng(5), 400)["task"]}
+    # They are rephrasings FuSe's language table holds (most found among those of 400 other scenes' commands).
+    templates = set(grounding_examples(np.random.default_rng(5), 400)["task"])
     known = {r for t in templates for r in rephrase(t)}
     assert not any(t.startswith(("Grab the ", "Push the ")) for t in varied)
     assert sum(t in known for t in varied) >= 30
