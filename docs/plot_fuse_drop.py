@@ -36,11 +36,13 @@ def main(source: str, target: str) -> None:
         for offset, rate in zip(offsets, rates, strict=True):
             axis.text(offset, 2, f"{rate:.0f}", ha="center", fontsize=7, color="white")
     axis.axhline(70, color="gray", ls="--", lw=0.8)
-    axis.text(len(runs) - 0.5, 95, "dashed: the issue's 70%", color="gray", fontsize=7, ha="right")
+    axis.text(len(runs) - 0.5, 71, "dashed: the issue's 70%", color="gray", fontsize=7, ha="right")
     axis.set_xticks(range(len(runs)), [run["label"] for run in runs], fontsize=8, rotation=25, ha="right")
     axis.set_ylabel(f"success on {episodes} new scenes (%)")
-    axis.set_ylim(0, 100)
-    axis.legend(fontsize=8, loc="upper left")
+    # Headroom above 100% keeps the legend off the bars.
+    axis.set_ylim(0, 118)
+    axis.set_yticks(range(0, 101, 20))
+    axis.legend(fontsize=8, loc="upper center", ncol=len(settings))
     axis.set_title(data["title"], fontsize=10)
     figure.tight_layout()
     figure.savefig(target, dpi=120)
