@@ -235,3 +235,21 @@ def test_bag_match_summary_totals_the_scene_seeds_and_compares_with_the_first_po
     assert (tmp_path / "bag_match.png").stat().st_size > 0
     with pytest.raises(FileNotFoundError, match="no evaluation of policy 'fuse_masked'"):
         example.main([str(tmp_path), "--policies", "fuse", "fuse_masked"])
+
+
+def test_tabletop_pointing_scores_the_same_colour_twin_only_in_ambiguous_scenes():
+    evaluation_scenes = load_example("tabletop_pointing").evaluation_scenes
+    command = "visual,tactile"
+    scenes, twins = evaluation_scenes(3, 1000, ambiguous_prob=1.0, instruction=command, objects="all")
+    assert twins is not None and scenes["task"] == twins["task"]
+    assert all("feels" in task for task in scenes["task"])
+    # Same frames, a different object: the twin stands elsewhere on the table.
+    np.testing.assert_array_equal(scenes["observation.images.primary"], twins["observation.images.primary"])
+    assert np.all(np.abs(scenes["target_pixel.primary"] - twins["target_pixel.primary"]).sum(1) > 1.0)
+    # Rephrased: no simple instruction is kept verbatim, and each still names its button (buttons have no
+    # same-colour twin to score).
+    plain, no_twins = evaluation_scenes(3, 1000, task="buttons")
+    assert no_twins is None
+    rephrased, _ = evaluation_scenes(3, 1000, task="buttons", rephrased=True)
+    for simple, variant in zip(plain["task"], rephrased["task"], strict=True):
+        assert simple != variant and variant.rstrip("?.").split()[-2:] == simple.rstrip(".").split()[-2:]
