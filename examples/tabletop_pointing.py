@@ -45,15 +45,14 @@ def evaluation_scenes(
         twin's pixels as the "target" (None where no scene does; with the seen objects some targets have
         no same-colour partner, so even `ambiguous_prob=1` leaves those scenes unambiguous).
     """
-    options = {"ambiguous_prob": ambiguous_prob} if task == "tabletop" else {}
     env = FuseSimEnv(
         task=task,
         objects=objects,
         instruction=instruction,
+        ambiguous_prob=ambiguous_prob,
         sensors="vision",
         camera_height=camera_size,
         camera_width=camera_size,
-        **options,
     )
     rng = np.random.default_rng(seed)
     frames, twin_frames = [], []
@@ -63,18 +62,10 @@ def evaluation_scenes(
         if rephrased:
             variants = rephrase(command)
             command = variants[int(rng.integers(len(variants)))]
-        frame = frame_example(env, observation, command)
-        frames.append(frame)
+        frames.append(frame_example(env, observation, command))
         twin = _same_colour_twin(env)
         if twin is not None:
-            twin_frame = dict(frame)
-            twin_frame["target_pixel.primary"] = env.cameras.world_to_pixel(
-                twin[:2], camera_size, camera_size, float(twin[2])
-            )
-            twin_frame["target_pixel.wrist"] = env.cameras.wrist_pixel(
-                twin[:2], env.position, float(env.rpy[2])
-            )
-            twin_frames.append(twin_frame)
+            twin_frames.append(frame_example(env, observation, command, target=twin))
     return stack_examples(frames), stack_examples(twin_frames) if twin_frames else None
 
 

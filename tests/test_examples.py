@@ -237,7 +237,7 @@ def test_bag_match_summary_totals_the_scene_seeds_and_compares_with_the_first_po
         example.main([str(tmp_path), "--policies", "fuse", "fuse_masked"])
 
 
-def test_tabletop_pointing_scores_the_same_colour_twin_only_in_ambiguous_scenes():
+def test_tabletop_pointing_scores_the_same_colour_twin_and_rephrased_commands():
     evaluation_scenes = load_example("tabletop_pointing").evaluation_scenes
     command = "visual,tactile"
     scenes, twins = evaluation_scenes(3, 1000, ambiguous_prob=1.0, instruction=command, objects="all")
@@ -246,6 +246,7 @@ def test_tabletop_pointing_scores_the_same_colour_twin_only_in_ambiguous_scenes(
     # Same frames, a different object: the twin stands elsewhere on the table.
     np.testing.assert_array_equal(scenes["observation.images.primary"], twins["observation.images.primary"])
     assert np.all(np.abs(scenes["target_pixel.primary"] - twins["target_pixel.primary"]).sum(1) > 1.0)
+    assert np.all(np.abs(scenes["target"] - twins["target"]).sum(1) > 0.01)
     # Rephrased: no simple instruction is kept verbatim, and each still names its button (buttons have no
     # same-colour twin to score).
     plain, no_twins = evaluation_scenes(3, 1000, task="buttons")

@@ -144,9 +144,13 @@ def grounding_examples(
     return stack_examples(frames)
 
 
-def frame_example(env, observation: dict, command: str) -> dict:
-    """One example of `grounding_examples`' layout from a `FuseSimEnv` frame and the command naming its target."""
-    target = env.target_position()
+def frame_example(env, observation: dict, command: str, target: np.ndarray | None = None) -> dict:
+    """One example of `grounding_examples`' layout from a `FuseSimEnv` frame and the command naming its target.
+
+    `target` (x, y, z) labels another object's place instead of the scene's target, e.g. to ask whether a
+    head points at a distractor.
+    """
+    target = env.target_position() if target is None else np.asarray(target, np.float32)
     camera_size = observation["pixels"]["primary"].shape[0]
     example = {f"observation.images.{camera}": observation["pixels"][camera] for camera in CAMERAS}
     example.update(
