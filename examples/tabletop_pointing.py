@@ -42,8 +42,7 @@ def evaluation_scenes(
 
     Returns:
         The frames, and the frames of the scenes that hold a distractor of the target's colour with that
-        twin's pixels as the "target" (None where no scene does; with the seen objects some targets have
-        no same-colour partner, so even `ambiguous_prob=1` leaves those scenes unambiguous).
+        twin's pixels as the "target" (None where no scene does; `ambiguous_prob=1` gives every scene one).
     """
     env = FuseSimEnv(
         task=task,

@@ -84,6 +84,27 @@ def test_grounding_examples_rephrase_only_when_asked():
         grounding_examples(np.random.default_rng(4), 2, rephrase_prob=1.5)
 
 
+def test_grounding_examples_name_ambiguous_targets_by_material_only_when_asked():
+    default = grounding_examples(np.random.default_rng(6), 30, commands="visual_tactile")
+    unchanged = grounding_examples(
+        np.random.default_rng(6), 30, commands="visual_tactile", ambiguous_share=0.0
+    )
+    assert default["task"] == unchanged["task"]
+    assert np.array_equal(default["target"], unchanged["target"])
+    ambiguous = grounding_examples(
+        np.random.default_rng(6), 30, commands="visual_tactile", ambiguous_share=1.0
+    )
+    # Every scene has a twin of the target's colour, so neither the name nor the colour alone is used.
+    assert all("feels" in t for t in ambiguous["task"])
+    assert not any(t.startswith("Grab the ") and "object" not in t for t in ambiguous["task"])
+    mixed = grounding_examples(np.random.default_rng(6), 60, commands="visual_tactile", ambiguous_share=0.5)
+    assert 10 <= sum("feels" in t for t in mixed["task"]) < 60
+    with pytest.raises(ValueError, match="'ambiguous_share' > 0 needs commands='visual_tactile'"):
+        grounding_examples(np.random.default_rng(6), 2, ambiguous_share=0.5)
+    with pytest.raises(ValueError, match="'ambiguous_share' must lie in \\[0, 1\\], found -0.1"):
+        grounding_examples(np.random.default_rng(6), 2, commands="visual_tactile", ambiguous_share=-0.1)
+
+
 def test_grounding_examples_show_the_target_up_close_to_the_wrist_camera():
     from lerobot_fuse.sim.rendering import TABLE_RGB, TRAY_RGB
 
@@ -356,3 +377,30 @@ def test_make_tiny_backbone_cli_keeps_and_prints_the_grounding_result(tmp_path, 
 def test_pointing_names_the_missing_heads_file(cpu_backbone):
     with pytest.raises(FileNotFoundError, match=HEADS_FILE):
         pointing(cpu_backbone, grounding_examples(np.random.default_rng(0), 2, 64))
+
+
+def test_make_tiny_backbone_cli_grounds_on_ambiguous_scenes_when_asked(tmp_path):
+    import json
+
+    from lerobot_fuse.cli import build_parser
+
+    out = tmp_path / "grounded"
+    flags = ["--grounding-steps", "1", "--grounding-commands", "visual_tactile"]
+    args = build_parser().parse_args(
+        ["make-tiny-backbone", str(out), *flags, "--grounding-ambiguous-share", "0.5"]
+    )
+    assert args.func(args) == 0
+    assert json.loads((out / "grounding.json").read_text())["ambiguous_share"] == 0.5
+    # The share reaches the grounding, which refuses it by name without the material words.
+    args = build_parser().parse_args(
+        [
+            "make-tiny-backbone",
+            str(tmp_path / "visual"),
+            "--grounding-steps",
+            "1",
+            "--grounding-ambiguous-share",
+            "0.5",
+        ]
+    )
+    with pytest.raises(ValueError, match="'ambiguous_share' > 0 needs commands='visual_tactile'"):
+        args.func(args)

@@ -218,11 +218,19 @@ def test_the_backbone_is_grounded_on_the_scales_commands(tmp_path):
     # A value the grounding does not know reaches it (and is refused there by name): the field is passed.
     with pytest.raises(ValueError, match="found 'audio'"):
         _make_backbone(Run(replace(SCALES["tiny"], grounding_commands="audio"), tmp_path / "audio"))
-    scale = replace(SCALES["tiny"], grounding_commands="visual_tactile", grounding_rephrase_prob=0.5)
+    with pytest.raises(ValueError, match="'ambiguous_share' must lie in"):
+        _make_backbone(Run(replace(SCALES["tiny"], grounding_ambiguous_share=2.0), tmp_path / "share"))
+    scale = replace(
+        SCALES["tiny"],
+        grounding_commands="visual_tactile",
+        grounding_rephrase_prob=0.5,
+        grounding_ambiguous_share=0.25,
+    )
     run = Run(scale, tmp_path / "visual_tactile")
     _make_backbone(run)
     saved = json.loads((run.backbone / "grounding.json").read_text())
     assert saved["commands"] == "visual_tactile" and saved["rephrase_prob"] == 0.5
+    assert saved["ambiguous_share"] == 0.25
     assert (run.backbone / ".complete").is_file()
 
 

@@ -484,20 +484,21 @@ def test_language_table_json_has_the_shared_shape(tmp_path):
 def test_ambiguous_scenes_are_ambiguous_by_sight_and_unique_by_touch():
     from lerobot_fuse.sim.objects import OBJECT_SETS
 
-    env = FuseSimEnv(task="tabletop", ambiguous_prob=1.0)
     visual, tactile = COMMAND_ORDER.index("visual"), COMMAND_ORDER.index("tactile")
-    ambiguous = 0
-    for seed in range(40):
-        env.reset(seed=seed)
-        scene = env.scene
-        target = scene.objects[scene.target_index].spec
-        same_colour = [o.spec for o in scene.objects if o.spec is not target and o.spec.color == target.color]
-        if same_colour:
-            ambiguous += 1
+    for objects in ("seen", "held_out", "all"):
+        env = FuseSimEnv(task="tabletop", ambiguous_prob=1.0, objects=objects)
+        for seed in range(40):
+            env.reset(seed=seed)
+            scene = env.scene
+            target = scene.objects[scene.target_index].spec
+            same_colour = [
+                o.spec for o in scene.objects if o.spec is not target and o.spec.color == target.color
+            ]
+            # At probability 1 every scene is ambiguous (seen objects: 28% of seeds 1000-1199 were not).
+            assert same_colour, (objects, seed, target.name)
             assert not scene.unique_commands[visual] and scene.unique_commands[tactile]
             assert all(s.material != target.material for s in same_colour)
-        assert scene.unique_commands[0]  # the simple instruction names the object
-    assert ambiguous >= 20
+            assert scene.unique_commands[0]  # the simple instruction names the object
     for task, sets in OBJECT_SETS.items():
         assert not {s.name for s in sets["seen"]} & {s.name for s in sets["held_out"]}, task
 

@@ -79,6 +79,7 @@ def grounding_examples(
     camera_size: int = 64,
     commands: str = "visual",
     rephrase_prob: float = 0.0,
+    ambiguous_share: float = 0.0,
 ) -> dict:
     """`count` (camera images, command, target x, y) examples from random `fuse_sim` scenes.
 
@@ -91,7 +92,13 @@ def grounding_examples(
     low over the target, as in a grasp's approach, so the wrist camera sees it up close; in the others
     it has made up to three random moves from home above the table. With `rephrase_prob` > 0 the command
     is replaced by one of its rephrasings (`language.rephrase`, the ones FuSe's action loss draws) with that
-    probability, so a frozen VLM also points from "Could you fetch the blue paper?".
+    probability, so a frozen VLM also points from "Could you fetch the blue paper?". With
+    `ambiguous_share` > 0 that share of the examples are ambiguous tabletop scenes (a distractor of the
+    target's colour, `ambiguous_prob=1`) named by a command that tells the two apart by touch (with
+    `commands="visual_tactile"`: its tactile or visual+tactile command), never by the object's name, so the
+    material word is the only way to the target: in random scenes a same-colour pair is rare, and a VLM
+    grounded on them pointed at the seen objects' twins as often with the material word as without
+    (docs/reproduce.md, "`--scale cpu` on its new grounding").
 
     Returns:
         {"observation.images.<camera>": uint8 (count, H, W, 3), "task": list of str, "target": float32
@@ -109,6 +116,13 @@ def grounding_examples(
         )
     if not 0.0 <= rephrase_prob <= 1.0:
         raise ValueError(f"grounding_examples: 'rephrase_prob' must lie in [0, 1], found {rephrase_prob}")
+    if not 0.0 <= ambiguous_share <= 1.0:
+        raise ValueError(f"grounding_examples: 'ambiguous_share' must lie in [0, 1], found {ambiguous_share}")
+    if ambiguous_share > 0 and commands == "visual":
+        raise ValueError(
+            "grounding_examples: 'ambiguous_share' > 0 needs commands='visual_tactile' (a visual command "
+            "cannot name the target of an ambiguous scene), found commands='visual'"
+        )
     lookable = [COMMAND_ORDER.index(name) for name in _LOOKABLE[commands]]
     envs = {
         task: FuseSimEnv(
@@ -116,9 +130,19 @@ def grounding_examples(
         )
         for task in GROUNDING_TASKS
     }
+    ambiguous_env = FuseSimEnv(
+        task="tabletop",
+        sensors="vision",
+        objects="all",
+        camera_height=camera_size,
+        camera_width=camera_size,
+        ambiguous_prob=1.0,
+    )
     frames = []
     for _ in range(count):
-        env = envs[GROUNDING_TASKS[int(rng.integers(len(GROUNDING_TASKS)))]]
+        # No draw at 0, so the default replays the scenes of before.
+        ambiguous = ambiguous_share > 0 and rng.random() < ambiguous_share
+        env = ambiguous_env if ambiguous else envs[GROUNDING_TASKS[int(rng.integers(len(GROUNDING_TASKS)))]]
         observation, _ = env.reset(seed=int(rng.integers(2**31)))
         target = env.target_position()
         if rng.random() < APPROACH_SHARE:
@@ -132,7 +156,10 @@ def grounding_examples(
         scene = env.scene
         command = scene.simple_instruction
         naming = [i for i in lookable if scene.unique_commands and scene.unique_commands[i]]
-        if naming and rng.random() < 0.5:
+        if ambiguous and naming:
+            # Every scene of `ambiguous_env` has a same-colour twin, so only the material words name it.
+            command = scene.commands[naming[int(rng.integers(len(naming)))]]
+        elif naming and rng.random() < 0.5:
             # One draw only where there is a choice, so `commands="visual"` replays the scenes of before.
             index = naming[int(rng.integers(len(naming)))] if len(naming) > 1 else naming[0]
             command = scene.commands[index]
@@ -375,6 +402,7 @@ def pretrain_grounding(
     target_readout_weight: float = 0.0,
     commands: str = "visual",
     rephrase_prob: float = 0.0,
+    ambiguous_share: float = 0.0,
 ) -> dict[str, float]:
     """Grounding-pretrains the VLM of a `make-tiny-backbone` checkpoint in place.
 
@@ -409,6 +437,8 @@ def pretrain_grounding(
             material words; `--scale cpu`'s, with `rephrase_prob` 0.5: docs/reproduce.md, "`--scale cpu`,
             a second run").
         rephrase_prob: Share of the grounding commands replaced by one of their rephrasings (0: none).
+        ambiguous_share: Share of the grounding examples drawn from ambiguous tabletop scenes and named
+            by a material word (`grounding_examples`; 0: none).
 
     The VLM and the backbone checkpoint are rewritten in place; the heads, the state read-out and the
     grounding scenes' state statistics are written to `HEADS_FILE` beside them.
@@ -548,7 +578,7 @@ def pretrain_grounding(
     bar = tqdm(range(steps), desc="grounding pretraining", disable=not progress)
     for _ in bar:
         batch = _to_policy_batch(
-            grounding_examples(rng, batch_size, camera_size, commands, rephrase_prob),
+            grounding_examples(rng, batch_size, camera_size, commands, rephrase_prob, ambiguous_share),
             tokenizer,
             config.max_state_dim,
             config.tokenizer_max_length,

@@ -365,18 +365,35 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="share of the grounding commands replaced by one of their rephrasings, the ones FuSe's action "
         "loss draws (default 0: none; --scale cpu: 0.5)",
     )
+    parser.add_argument(
+        "--grounding-ambiguous-share",
+        type=float,
+        default=0.0,
+        help="share of the grounding examples drawn from ambiguous tabletop scenes (a distractor of the "
+        "target's colour) and named by a material word (default 0: none; needs --grounding-commands "
+        "visual_tactile)",
+    )
     parser.set_defaults(func=_run)
 
 
 def save_grounding_result(
-    directory: str | Path, result: dict[str, float], commands: str, rephrase_prob: float
+    directory: str | Path,
+    result: dict[str, float],
+    commands: str,
+    rephrase_prob: float,
+    ambiguous_share: float = 0.0,
 ) -> dict:
     """Writes `pretrain_grounding`'s measurements and the language it grounded on to `GROUNDING_RESULT`.
 
     Returns:
-        What was written: `result` plus "commands" and "rephrase_prob".
+        What was written: `result` plus "commands", "rephrase_prob" and "ambiguous_share".
     """
-    saved = {**result, "commands": commands, "rephrase_prob": rephrase_prob}
+    saved = {
+        **result,
+        "commands": commands,
+        "rephrase_prob": rephrase_prob,
+        "ambiguous_share": ambiguous_share,
+    }
     (Path(directory) / GROUNDING_RESULT).write_text(json.dumps(saved, indent=2))
     return saved
 
@@ -396,10 +413,15 @@ def _run(args: argparse.Namespace) -> int:
             seed=args.seed,
             commands=args.grounding_commands,
             rephrase_prob=args.grounding_rephrase_prob,
+            ambiguous_share=args.grounding_ambiguous_share,
         )
         # Kept beside the checkpoint (as `reproduce` keeps it) and shown: the run is minutes long.
         saved = save_grounding_result(
-            args.out_dir, result, args.grounding_commands, args.grounding_rephrase_prob
+            args.out_dir,
+            result,
+            args.grounding_commands,
+            args.grounding_rephrase_prob,
+            args.grounding_ambiguous_share,
         )
         print(json.dumps(saved, indent=2))
     return 0

@@ -223,9 +223,17 @@ def _make_backbone(run: Run, path: Path | None = None, grounding_steps: int | No
     if steps:
         from lerobot_fuse.vlm_grounding import pretrain_grounding
 
-        commands, rephrase_prob = run.scale.grounding_commands, run.scale.grounding_rephrase_prob
-        result = pretrain_grounding(path, steps=steps, commands=commands, rephrase_prob=rephrase_prob)
-        save_grounding_result(path, result, commands, rephrase_prob)
+        s = run.scale
+        result = pretrain_grounding(
+            path,
+            steps=steps,
+            commands=s.grounding_commands,
+            rephrase_prob=s.grounding_rephrase_prob,
+            ambiguous_share=s.grounding_ambiguous_share,
+        )
+        save_grounding_result(
+            path, result, s.grounding_commands, s.grounding_rephrase_prob, s.grounding_ambiguous_share
+        )
     marker.write_text("")
 
 

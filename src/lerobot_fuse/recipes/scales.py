@@ -30,6 +30,8 @@ class Scale:
             the visual commands) or "visual_tactile" (the tactile and visual+tactile ones too).
         grounding_rephrase_prob: `pretrain_grounding`'s `rephrase_prob`: the share of grounding commands
             replaced by one of the rephrasings FuSe's action loss draws.
+        grounding_ambiguous_share: `pretrain_grounding`'s `ambiguous_share`: the share of grounding examples
+            drawn from ambiguous tabletop scenes and named by a material word.
         model_size: Recipe `model_size` of the FuSe encoders and heads.
         camera_size: Simulator camera side (the tiny VLM sees 64x64 images).
         warmup_steps: Learning-rate warmup of every run (the paper's 2k is longer than small runs).
@@ -80,6 +82,7 @@ class Scale:
     grounding_steps: int = 0
     grounding_commands: str = "visual"
     grounding_rephrase_prob: float = 0.0
+    grounding_ambiguous_share: float = 0.0
     model_size: str = "tiny"
     camera_size: int = 64
     warmup_steps: int = 2000

@@ -173,7 +173,9 @@ def sample_tabletop(
 
     Tabletop: 3-4 objects on the tray; with probability `ambiguous_prob` a distractor shares the
     target's colour but not its material, so the visual command is ambiguous and the tactile one is
-    not. Bag: 3 objects of distinct materials in the bag's pockets, invisible to the cameras.
+    not. Below 1 that probability applies where the split holds such a distractor for the drawn target;
+    at 1 the target is drawn among the objects that have one, so every scene is ambiguous. Bag: 3
+    objects of distinct materials in the bag's pockets, invisible to the cameras.
     """
     pool = list(objects_for("bag" if bag else "tabletop", split))
     required = _required_modalities(instruction)
@@ -183,6 +185,15 @@ def sample_tabletop(
             f"task {'bag' if bag else 'tabletop'} ({split}): no object has the attributes that "
             f"instruction {instruction!r} needs"
         )
+    if not bag and ambiguous_prob >= 1.0:
+        # Otherwise a quarter of the seen split's "ambiguous" scenes had no same-colour object at all.
+        paired = [s for s in candidates if any(o.color == s.color and o.material != s.material for o in pool)]
+        if not paired:
+            raise ValueError(
+                f"task tabletop ({split}): ambiguous_prob=1 needs a target with a same-colour object of "
+                f"another material, and no object of instruction {instruction!r}'s candidates has one"
+            )
+        candidates = paired
     target = candidates[int(rng.integers(len(candidates)))]
     if bag:
         others = [s for s in pool if s.material != target.material and s.name != target.name]
