@@ -124,7 +124,7 @@ def test_every_stage_ran_and_left_its_outputs(tiny_run):
         assert info["dagger_round1"][key] == info["vision"][key] + info["parts/dagger_round1"][key]
     grounding = json.loads((tiny_run / "backbone/grounding.json").read_text())
     metrics = {"accuracy_before", "accuracy_after", "pixel_error_before", "pixel_error_after"}
-    settings = {"commands": "visual", "rephrase_prob": 0.0}
+    settings = {"commands": "visual", "rephrase_prob": 0.0, "ambiguous_share": 0.0}
     assert set(grounding) == metrics | {f"wrist_{m}" for m in metrics} | {"seconds", *settings}
     assert {key: grounding[key] for key in settings} == settings
     two_stage = json.loads((tiny_run / "two_stage/fuse.json").read_text())
