@@ -96,9 +96,9 @@ def grounding_examples(
     `ambiguous_share` > 0 that share of the examples are ambiguous tabletop scenes (a distractor of the
     target's colour, `ambiguous_prob=1`) named by a command that tells the two apart by touch (with
     `commands="visual_tactile"`: its tactile or visual+tactile command), never by the object's name, so the
-    material word is the only way to the target: in random scenes a same-colour pair is rare, and a VLM
-    grounded on them pointed at the seen objects' twins as often with the material word as without
-    (docs/reproduce.md, "`--scale cpu` on its new grounding").
+    material word is the only way to the target (in random scenes a same-colour pair is rare). Measured
+    once at 0.25 (docs/reproduce.md, "Every ambiguous scene ambiguous"): the head found the target of 129
+    ambiguous seen scenes of 200 against 120 without, and the policies on it gained nothing from the word.
 
     Returns:
         {"observation.images.<camera>": uint8 (count, H, W, 3), "task": list of str, "target": float32
@@ -130,13 +130,18 @@ def grounding_examples(
         )
         for task in GROUNDING_TASKS
     }
-    ambiguous_env = FuseSimEnv(
-        task="tabletop",
-        sensors="vision",
-        objects="all",
-        camera_height=camera_size,
-        camera_width=camera_size,
-        ambiguous_prob=1.0,
+    # Built only when asked: this runs at every grounding step.
+    ambiguous_env = (
+        FuseSimEnv(
+            task="tabletop",
+            sensors="vision",
+            objects="all",
+            camera_height=camera_size,
+            camera_width=camera_size,
+            ambiguous_prob=1.0,
+        )
+        if ambiguous_share > 0
+        else None
     )
     frames = []
     for _ in range(count):

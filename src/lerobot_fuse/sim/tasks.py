@@ -166,6 +166,11 @@ def _unique_commands(target: ObjectSpec, others: list[ObjectSpec]) -> list[bool]
     return unique
 
 
+def _same_colour_partners(spec: ObjectSpec, pool: list[ObjectSpec]) -> list[ObjectSpec]:
+    """The objects of `pool` that look like `spec` (same colour) but feel different (another material)."""
+    return [o for o in pool if o.color == spec.color and o.material != spec.material]
+
+
 def sample_tabletop(
     rng: np.random.Generator, split: str, instruction: str, ambiguous_prob: float, bag: bool = False
 ) -> Scene:
@@ -187,7 +192,7 @@ def sample_tabletop(
         )
     if not bag and ambiguous_prob >= 1.0:
         # Otherwise a quarter of the seen split's "ambiguous" scenes had no same-colour object at all.
-        paired = [s for s in candidates if any(o.color == s.color and o.material != s.material for o in pool)]
+        paired = [s for s in candidates if _same_colour_partners(s, pool)]
         if not paired:
             raise ValueError(
                 f"task tabletop ({split}): ambiguous_prob=1 needs a target with a same-colour object of "
@@ -225,7 +230,7 @@ def sample_tabletop(
         count = int(rng.integers(3, 5))
         others = [s for s in pool if s.name != target.name]
         chosen = [target]
-        same_color = [s for s in others if s.color == target.color and s.material != target.material]
+        same_color = _same_colour_partners(target, others)
         if same_color and rng.random() < ambiguous_prob:
             chosen.append(same_color[int(rng.integers(len(same_color)))])
             # Ambiguous by sight only: the rest share neither the target's colour nor its material.
