@@ -748,6 +748,119 @@ def test_tabletop_expert_action_makes_the_plans_moves_and_recovers_from_any_stat
         tabletop_expert_action(env)
 
 
+def _ambiguous_tabletop_env() -> FuseSimEnv:
+    """Every scene ambiguous by sight, named by colour and material (what a search by touch is for)."""
+    return FuseSimEnv(
+        task="tabletop",
+        sensors="all",
+        ambiguous_prob=1.0,
+        instruction="visual,tactile",
+        camera_height=32,
+        camera_width=32,
+    )
+
+
+def _by_touch_episode(env: FuseSimEnv, seed: int, pushes: np.random.Generator | None = None) -> dict:
+    """One episode of the by-touch expert: the objects in the order first squeezed, lifts, the moves."""
+    expert = ScriptedExpert(seed=seed, tabletop_search="by_touch")
+    observation, _ = env.reset(seed=seed)
+    expert.reset(env, seed=seed)
+    start = {i: placed.position[:2].copy() for i, placed in enumerate(env.scene.objects)}
+    squeezed, released_at, frames, done, info = [], [], [], False, {}
+    while not done:
+        action = expert.act(observation)
+        if pushes is not None and pushes.random() < 0.3:
+            action = action.copy()
+            action[:3] += pushes.normal(0.0, 0.02, 3).astype(np.float32)
+        held_before = env.held
+        frames.append((env.position.copy(), env.opening, action))
+        observation, _, terminated, truncated, info = env.step(action)
+        done = terminated or truncated
+        if env.contact_object is not None and env.contact_object not in squeezed:
+            squeezed.append(env.contact_object)
+        if held_before is not None and env.held is None:
+            released_at.append(len(frames))
+    return {"squeezed": squeezed, "released_at": released_at, "frames": frames, "info": info, "start": start}
+
+
+def test_tabletop_search_by_touch_feels_the_look_alikes_left_to_right_and_lifts_the_named_one():
+    from lerobot_fuse.sim.expert import tabletop_expert_action, touch_search_candidates, touch_search_commands
+
+    env = _ambiguous_tabletop_env()
+    orders = set()
+    for seed in range(16):
+        episode = _by_touch_episode(env, seed)
+        scene = env.scene
+        target = scene.target_index
+        candidates = touch_search_candidates(scene)
+        twin = next(i for i in candidates if i != target)
+        assert len(candidates) == 2 and scene.objects[twin].spec.color == scene.objects[target].spec.color
+        assert scene.objects[twin].spec.material != scene.objects[target].spec.material
+        assert episode["info"]["is_success"], f"seed {seed}: the by-touch expert did not lift the target"
+        # Left to right: the twin is felt first exactly when it stands left of the target, and let go where
+        # it stood (not lifted, which would have failed the episode; not dragged).
+        twin_first = scene.objects[twin].position[0] < scene.objects[target].position[0]
+        assert episode["squeezed"] == ([twin, target] if twin_first else [target]), f"seed {seed}"
+        np.testing.assert_allclose(scene.objects[twin].position[:2], episode["start"][twin], atol=1e-6)
+        orders.add(twin_first)
+        if twin_first:  # the first move after the let-go already rises and heads for the target
+            position, _, action = episode["frames"][episode["released_at"][0]]
+            to_target = scene.objects[target].position[:2] - position[:2]
+            assert action[2] > 0 and float(np.dot(action[:2], to_target)) > 0 and action[6] == 1.0
+        # Under this scene's commands, the demonstration fits the name only where the twin was not felt.
+        flags = touch_search_commands(scene)
+        assert flags[scene.command_index] and flags[0] == (not twin_first) and not flags[2]
+    assert orders == {True, False}
+    # Pushed about (DAgger's states), it still finds the target by touch.
+    pushes = np.random.default_rng(0)
+    for seed in range(16, 24):
+        assert _by_touch_episode(env, seed, pushes)["info"]["is_success"], f"seed {seed}"
+    # Where sight suffices (the name), the search by touch is the direct expert, move for move.
+    named = FuseSimEnv(task="tabletop", sensors="all", ambiguous_prob=1.0, camera_height=32, camera_width=32)
+    named.reset(seed=3)
+    assert touch_search_candidates(named.scene) == [named.scene.target_index]
+    done = False
+    while not done:
+        action = tabletop_expert_action(named, "by_touch")
+        np.testing.assert_allclose(action, tabletop_expert_action(named), atol=1e-7)
+        _, _, terminated, truncated, _ = named.step(action)
+        done = terminated or truncated
+    with pytest.raises(ValueError, match="'search' must be one of"):
+        tabletop_expert_action(named, "by_sight")
+    with pytest.raises(ValueError, match="'tabletop_search' must be one of"):
+        ScriptedExpert(tabletop_search="feel")
+
+
+def test_record_tabletop_search_by_touch_writes_the_searches_and_the_commands_they_fit(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_fuse.language import TargetCommands
+    from lerobot_fuse.sim.expert import touch_search_commands
+
+    root = tmp_path / "touch"
+    args = ["sim", "record", "--task", "tabletop", "--episodes", "3", "--out", str(root), "--seed", "4"]
+    args += ["--tabletop-search", "by_touch", "--camera-size", "32", "--repo-id", "t/touch"]
+    args += ["--ambiguous-prob", "1", "--instruction", "visual,tactile"]
+    assert sim_main(args) == 0
+    dataset = LeRobotDataset("t/touch", root=root)
+    recorded = torch.stack([frame["action"] for frame in dataset]).numpy()
+    flags = TargetCommands.from_dataset_root(root).episodes
+    env = _ambiguous_tabletop_env()
+    actions, expected_flags = [], {}
+    for episode in range(3):
+        expert = ScriptedExpert(seed=4 + episode, tabletop_search="by_touch")
+        observation, _ = env.reset(seed=4 + episode)
+        expert.reset(env, seed=4 + episode)
+        expected_flags[episode] = touch_search_commands(env.scene)
+        done = False
+        while not done:
+            actions.append(expert.act(observation))
+            observation, _, terminated, truncated, _ = env.step(actions[-1])
+            done = terminated or truncated
+    np.testing.assert_allclose(recorded, np.stack(actions), atol=1e-6)
+    assert flags == expected_flags
+
+
 def test_record_with_a_policy_executes_its_actions_and_records_the_experts_labels(
     tmp_path, tabletop_fuse_checkpoint
 ):

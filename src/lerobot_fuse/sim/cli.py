@@ -19,6 +19,16 @@ def _add_env_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tactile-size", type=int, default=32, help="tactile height and width (default 32)")
     parser.add_argument("--sample-rate", type=int, default=8000, help="microphone sample rate (default 8000)")
     parser.add_argument(
+        "--instruction", choices=INSTRUCTION_CHOICES, default="simple", help="modal command (default simple)"
+    )
+    parser.add_argument(
+        "--ambiguous-prob",
+        type=float,
+        default=0.3,
+        help="tabletop: probability of a distractor with the target's colour, 1 makes every scene ambiguous "
+        "(default 0.3)",
+    )
+    parser.add_argument(
         "--shuffle-button-sounds",
         action="store_true",
         help="buttons: draw the colour-to-sound map per episode",
@@ -73,6 +83,7 @@ def _env_kwargs(args: argparse.Namespace) -> dict:
         "tactile_height": args.tactile_size,
         "tactile_width": args.tactile_size,
         "sample_rate": args.sample_rate,
+        "ambiguous_prob": args.ambiguous_prob,
         "shuffle_button_sounds": args.shuffle_button_sounds,
         "privileged_target": args.privileged_target,
         "privileged_target_offset": args.privileged_target_offset,
@@ -98,10 +109,12 @@ def _record(args: argparse.Namespace) -> int:
         perturbation=args.perturbation,
         bag_search=args.bag_search,
         bag_aim=args.bag_aim,
+        tabletop_search=args.tabletop_search,
         policy=args.policy,
         expert_share=args.expert_share,
         takeover_steps=args.takeover_steps,
         n_action_steps=args.n_action_steps,
+        instruction=args.instruction,
         **_env_kwargs(args),
     )
     print(
@@ -162,6 +175,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "the pocket's place in the bag's fixed layout, which the cameras and state tell",
     )
     record.add_argument(
+        "--tabletop-search",
+        choices=("direct", "by_touch"),
+        default="direct",
+        help="tabletop: the expert goes straight for the named object (default) or, where the command names "
+        "a material and several objects look like the target, grasps them left to right until it feels it",
+    )
+    record.add_argument(
         "--policy",
         default=None,
         metavar="CHECKPOINT",
@@ -197,5 +217,4 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     _add_env_arguments(render)
     render.add_argument("--out", required=True, help="output file, .gif or .mp4")
     render.add_argument("--tile", type=int, default=128, help="tile size in pixels (default 128)")
-    render.add_argument("--instruction", choices=INSTRUCTION_CHOICES, default="simple", help="modal command")
     render.set_defaults(func=_render)

@@ -23,6 +23,7 @@ from lerobot_fuse.sim.env import MAX_TRANSLATION, FuseSimEnv
 from lerobot_fuse.sim.objects import BUTTON_SOUNDS, COLORS, MATERIAL_NAMES, SOUND_NAMES
 from lerobot_fuse.sim.tactile import TactileRenderer
 from lerobot_fuse.sim.tasks import Scene
+from lerobot_fuse.vocabulary import COMMAND_ORDER, MODALITIES
 
 APPROACH_HEIGHT = 0.12
 BAG_APPROACH_HEIGHT = 0.14
@@ -198,7 +199,55 @@ def _grasp_height(placed) -> float:
     return float(max(0.01, placed.position[2] + placed.spec.height * 0.5))
 
 
-def tabletop_expert_action(env: FuseSimEnv) -> np.ndarray:
+TABLETOP_SEARCHES = ("direct", "by_touch")
+TOUCH_LEAVE_RADIUS = 0.02  # metres: this close (x, y) and low over an object felt wrong, leave it
+
+
+def touch_search_candidates(scene: Scene, command_index: int | None = None) -> list[int]:
+    """The objects a tabletop search by touch feels in turn, left to right (by x).
+
+    The command's other descriptions (colour, sound) narrow the scene down to the objects that fit them;
+    when the command also names a material and objects of another material are left, only touch tells
+    them from the target ("the red object that feels soft" with a red duck and red paper). Objects of the
+    target's own material are left out, touch could not rule them out either. Otherwise: the target.
+
+    Args:
+        scene: A tabletop scene.
+        command_index: The command searched for (index into `COMMAND_ORDER`); default the scene's own.
+    """
+    command = COMMAND_ORDER[scene.command_index if command_index is None else command_index]
+    modalities = set(command.split(",")) & set(MODALITIES)  # the simple command names the object: none
+    target = scene.objects[scene.target_index].spec
+    if "tactile" not in modalities:
+        return [scene.target_index]
+    others = [
+        i
+        for i, placed in enumerate(scene.objects)
+        if i != scene.target_index
+        and placed.spec.material != target.material
+        and all(placed.spec.description(m) == target.description(m) for m in modalities - {"tactile"})
+    ]
+    return sorted([scene.target_index, *others], key=lambda i: float(scene.objects[i].position[0]))
+
+
+def touch_search_commands(scene: Scene) -> list[bool]:
+    """Which of the scene's commands single out the target and lead a search by touch the same way.
+
+    A demonstration recorded under the scene's command feels the candidates before the target in
+    `touch_search_candidates`' order; under another command the expert would feel others (or none), so
+    the demonstration shows that command's instruction doing the wrong thing. Per command of
+    `scene.commands`: `scene.unique_commands`, and the same objects felt before the target.
+    """
+
+    def felt_before(command_index: int) -> list[int]:
+        candidates = touch_search_candidates(scene, command_index)
+        return candidates[: candidates.index(scene.target_index)]
+
+    searched = felt_before(scene.command_index)
+    return [bool(unique) and felt_before(i) == searched for i, unique in enumerate(scene.unique_commands)]
+
+
+def tabletop_expert_action(env: FuseSimEnv, search: str = "direct") -> np.ndarray:
     """What the tabletop expert does from the simulator's current state, whatever led there.
 
     `ScriptedExpert` follows a plan it made at reset, so it can only act along its own path. This
@@ -209,35 +258,59 @@ def tabletop_expert_action(env: FuseSimEnv) -> np.ndarray:
     From the expert's own start it makes the same moves as the plan; from the states a policy
     visits it labels the way back (DAgger, Ross et al. 2011; `record_dataset(policy=...)`).
 
+    With `search="by_touch"` it does not go straight for the target where sight cannot single it out
+    (`touch_search_candidates`): it grasps the candidates left to right, as a policy that sees and feels
+    would have to, and lifts the first that is the target. One felt wrong is let go where it stands (no
+    lift, no drag: a move while holding it would carry it towards the next) and left at once, rising,
+    for the next candidate; `FuseSimEnv.felt` is its memory of which candidates it ruled out. The frame
+    right after the let-go (open, touching nothing, over that object) looks like the arrival there, so a
+    policy needs the frame before too (`--policy.n_obs_steps=2`). Where sight suffices it acts as "direct".
+
     Args:
         env: A `FuseSimEnv` (wrapped or not) on a tabletop scene.
+        search: "direct" (the default) or "by_touch".
 
     Returns:
         The action, float32 (7,).
 
     Raises:
-        ValueError: The scene is not a tabletop scene.
+        ValueError: The scene is not a tabletop scene, or `search` is unknown.
     """
+    if search not in TABLETOP_SEARCHES:
+        raise ValueError(f"tabletop expert: 'search' must be one of {TABLETOP_SEARCHES}, found {search!r}")
     env = _unwrapped_on(env, "tabletop", "tabletop_expert_action")
     scene = env.scene
-    placed = scene.objects[scene.target_index]
-    target_xy = np.asarray(placed.position[:2], np.float32)
-    grasp_pose = np.array([target_xy[0], target_xy[1], _grasp_height(placed)], np.float32)
     position = np.asarray(env.position, np.float32)
+    candidates = touch_search_candidates(scene) if search == "by_touch" else [scene.target_index]
+    ruled_out = [i for i in candidates if i != scene.target_index and i in env.felt]
     if env.held == scene.target_index:
-        goal, gripper = np.array([position[0], position[1], LIFT_TARGET], np.float32), CLOSED
-    elif env.held is not None:
-        goal, gripper = np.array([position[0], position[1], APPROACH_HEIGHT], np.float32), OPEN
-    else:
-        above_target = float(np.linalg.norm(position[:2] - target_xy)) < REACHED
-        low = position[2] < APPROACH_HEIGHT - REACHED
-        if float(np.linalg.norm(position - grasp_pose)) < REACHED:
-            goal, gripper = grasp_pose, CLOSED
-        elif above_target or low:  # once low, correct on the way down rather than rise again
-            goal, gripper = grasp_pose, OPEN
-        else:
-            goal, gripper = np.array([target_xy[0], target_xy[1], APPROACH_HEIGHT], np.float32), OPEN
-    return _action_towards(env, goal, gripper)
+        return _action_towards(env, np.array([position[0], position[1], LIFT_TARGET], np.float32), CLOSED)
+    if env.held is not None:
+        # A candidate felt wrong is let go in place; anything else, on the way up.
+        height = position[2] if env.held in candidates else APPROACH_HEIGHT
+        return _action_towards(env, np.array([position[0], position[1], height], np.float32), OPEN)
+    unfelt = [i for i in candidates if i not in env.felt]
+    following = scene.target_index if scene.target_index in env.felt or not unfelt else unfelt[0]
+    placed = scene.objects[following]
+    goal_xy = np.asarray(placed.position[:2], np.float32)
+    grasp_pose = np.array([goal_xy[0], goal_xy[1], _grasp_height(placed)], np.float32)
+    approach = np.array([goal_xy[0], goal_xy[1], APPROACH_HEIGHT], np.float32)
+    low = position[2] < APPROACH_HEIGHT - REACHED
+    leaving = env.contact_object in ruled_out or (
+        low
+        and any(
+            float(np.linalg.norm(position[:2] - scene.objects[i].position[:2])) < TOUCH_LEAVE_RADIUS
+            for i in ruled_out
+        )
+    )
+    if leaving:
+        return _action_towards(env, approach, OPEN)
+    above_goal = float(np.linalg.norm(position[:2] - goal_xy)) < REACHED
+    if float(np.linalg.norm(position - grasp_pose)) < REACHED:
+        return _action_towards(env, grasp_pose, CLOSED)
+    if above_goal or low:  # once low, correct on the way down rather than rise again
+        return _action_towards(env, grasp_pose, OPEN)
+    return _action_towards(env, approach, OPEN)
 
 
 BAG_ABOVE_POCKET = 0.01  # metres: within this of a pocket's centre (x, y), descend into it
@@ -356,12 +429,20 @@ class ScriptedExpert(PlanPolicy):
             pockets already felt are not in the frame).
         bag_aim: Where it aims for a pocket: "exact" (the object, the default) or "layout" (the pocket's
             place in the bag's fixed layout, which an observation can tell; see `bag_pocket_aims`).
+        tabletop_search: "direct" (straight for the named object, the default) or "by_touch": where the
+            command names a material and sight leaves several objects, feel them in turn
+            (`tabletop_expert_action`, whose moves it makes, with this expert's motion noise).
     """
 
     BAG_SEARCHES = ("random", "in_order")
 
     def __init__(
-        self, seed: int = 0, noise: float = 0.004, bag_search: str = "random", bag_aim: str = "exact"
+        self,
+        seed: int = 0,
+        noise: float = 0.004,
+        bag_search: str = "random",
+        bag_aim: str = "exact",
+        tabletop_search: str = "direct",
     ) -> None:
         if bag_search not in self.BAG_SEARCHES:
             raise ValueError(
@@ -369,9 +450,15 @@ class ScriptedExpert(PlanPolicy):
             )
         if bag_aim not in BAG_AIMS:
             raise ValueError(f"ScriptedExpert: 'bag_aim' must be one of {BAG_AIMS}, found {bag_aim!r}")
+        if tabletop_search not in TABLETOP_SEARCHES:
+            raise ValueError(
+                f"ScriptedExpert: 'tabletop_search' must be one of {TABLETOP_SEARCHES}, "
+                f"found {tabletop_search!r}"
+            )
         super().__init__(seed, noise)
         self.bag_search = bag_search
         self.bag_aim = bag_aim
+        self.tabletop_search = tabletop_search
         self._touch: TactileMaterialClassifier | None = None
         self._hearing: SoundClassifier | None = None
         self.probes = 0
@@ -388,6 +475,17 @@ class ScriptedExpert(PlanPolicy):
         ):
             self._hearing = SoundClassifier(self.env.sample_rate, BUTTON_SOUNDS)
         self.probes = 0
+
+    def act(self, observation: dict) -> np.ndarray:
+        """The next action (float32 (7,)); a search by touch acts from the state, not from a plan."""
+        if self.env is None or self.env.scene.task != "tabletop" or self.tabletop_search == "direct":
+            return super().act(observation)
+        self.observation = observation
+        action = tabletop_expert_action(self.env, "by_touch")
+        # The plan's noise on long moves (a translation this long is one: below the clip it is the error).
+        if self.noise > 0 and np.linalg.norm(action[:3]) > 0.03:
+            action[:3] += self.rng.normal(0.0, self.noise, 3).astype(np.float32)
+        return action
 
     def _make_plan(self, scene: Scene) -> Iterator[Waypoint]:
         if scene.task == "tabletop":

@@ -37,7 +37,12 @@ from lerobot_fuse.language import (
 from lerobot_fuse.sensor_files import SensorFiles, default_sensor_keys, split_features
 from lerobot_fuse.sim.env import ACTION_DIM, FPS, FuseSimEnv
 from lerobot_fuse.sim.env_config import AUDIO_KEYS, TACTILE_KEYS
-from lerobot_fuse.sim.expert import ScriptedExpert, bag_expert_action, tabletop_expert_action
+from lerobot_fuse.sim.expert import (
+    ScriptedExpert,
+    bag_expert_action,
+    tabletop_expert_action,
+    touch_search_commands,
+)
 
 STATE_NAMES = ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]
 ACTION_NAMES = ["delta_x", "delta_y", "delta_z", "delta_roll", "delta_pitch", "delta_yaw", "gripper"]
@@ -51,11 +56,11 @@ PERTURBED_MOVE = 0.02  # metres: only moves longer than this (transit, not the f
 STATE_EXPERTS = {"tabletop": tabletop_expert_action, "bag": bag_expert_action}
 
 
-def _state_expert(task: str, bag_aim: str) -> Callable[[FuseSimEnv], np.ndarray]:
-    """The state expert of `task`; the bag's aims for its pockets as `bag_aim` says."""
+def _state_expert(task: str, bag_aim: str, tabletop_search: str) -> Callable[[FuseSimEnv], np.ndarray]:
+    """The state expert of `task`: the bag's aims as `bag_aim` says, the tabletop's search as its own."""
     if task == "bag":
         return functools.partial(bag_expert_action, aim=bag_aim)
-    return STATE_EXPERTS[task]
+    return functools.partial(STATE_EXPERTS[task], search=tabletop_search)
 
 
 def _takeover(
@@ -239,6 +244,7 @@ def record_dataset(
     perturbation: float = 0.0,
     bag_search: str = "random",
     bag_aim: str = "exact",
+    tabletop_search: str = "direct",
     policy: str | Path | None = None,
     expert_share: float = 0.0,
     takeover_steps: int = 0,
@@ -268,6 +274,9 @@ def record_dataset(
         bag_aim: Where the bag's expert aims for a pocket, "exact" (the object, hidden by the bag) or
             "layout" (its place in the bag's fixed layout, which the observations tell; see
             `bag_pocket_aims`), in demonstrations and in DAgger labels alike.
+        tabletop_search: The tabletop expert's, "direct" or "by_touch" (feel the objects that look like
+            the target until the fingers find its material; see `tabletop_expert_action`), in
+            demonstrations and DAgger labels alike.
         policy: A policy checkpoint (``.../pretrained_model``) that *acts* while the expert only labels:
             every frame records what the expert would do from the state the policy reached
             (`tabletop_expert_action`, `bag_expert_action`), so the data show the way back from a
@@ -326,8 +335,10 @@ def record_dataset(
     # The expert may need touch and sound (the bag, the two-stage buttons) even when the data set
     # leaves them out, so the simulator always renders every sensor.
     env = FuseSimEnv(task=task, sensors="all", **env_kwargs)
-    expert = ScriptedExpert(seed=seed, bag_search=bag_search, bag_aim=bag_aim)
-    state_expert = _state_expert(task, bag_aim) if task in STATE_EXPERTS else None
+    expert = ScriptedExpert(
+        seed=seed, bag_search=bag_search, bag_aim=bag_aim, tabletop_search=tabletop_search
+    )
+    state_expert = _state_expert(task, bag_aim, tabletop_search) if task in STATE_EXPERTS else None
     actor = None if policy is None else PolicyActor(policy, task, n_action_steps)
     keep_failures = keep_failures or actor is not None
     features = dataset_features(env, vision_only)
@@ -368,6 +379,11 @@ def record_dataset(
             expert.reset(env, seed=episode_seed)
             pushes = np.random.default_rng([episode_seed, 1])
             simple = env.task
+            # Which commands name the target; a search by touch keeps those it fits (from the scene as
+            # it starts: the lift moves the target).
+            flags = list(env.scene.unique_commands)
+            if flags and task == "tabletop" and tabletop_search == "by_touch":
+                flags = touch_search_commands(env.scene)
             if actor is not None:
                 actor.reset()
             buffer: list[dict] = []
@@ -410,8 +426,8 @@ def record_dataset(
                     )
                 frames_written += len(frames)
                 written += 1
-                if env.scene.unique_commands:
-                    target_commands[dataset.meta.total_episodes - 1] = list(env.scene.unique_commands)
+                if flags:
+                    target_commands[dataset.meta.total_episodes - 1] = flags
             if not vision_only:
                 merge_entry(language, env.scene.language_entry(), simple)
             recorded += 1
