@@ -254,3 +254,20 @@ def test_tabletop_pointing_scores_the_same_colour_twin_and_rephrased_commands():
     rephrased, _ = evaluation_scenes(3, 1000, task="buttons", rephrased=True)
     for simple, variant in zip(plain["task"], rephrased["task"], strict=True):
         assert simple != variant and variant.rstrip("?.").split()[-2:] == simple.rstrip(".").split()[-2:]
+
+
+def test_tabletop_touch_search_sorts_episodes_by_what_the_fingers_squeezed(checkpoint):
+    example = load_example("tabletop_touch_search")
+    target, twin = 2, 0
+    assert example.outcome([target], True, False, target, twin) == "target first"
+    assert example.outcome([twin, target], True, False, target, twin) == "searched: twin, then target"
+    assert example.outcome([twin], False, True, target, twin) == "another object lifted"
+    assert example.outcome([twin, target], False, False, target, twin) == "twin felt, nothing lifted"
+    assert example.outcome([1], False, False, target, twin) == "twin never felt, nothing lifted"
+    records = example.replay(str(checkpoint), 2, 1000, "visual,tactile")
+    assert [r["seed"] for r in records] == [1000, 1001]
+    for record in records:
+        # Every scene has a twin, and the expert's first object is one of the two look-alikes.
+        assert record["twin"] != record["target"] and record["leftmost"] in (record["target"], record["twin"])
+        assert record["outcome"] in example.OUTCOMES
+        assert not record["success"] or record["target"] in record["squeezed"]
