@@ -20,14 +20,9 @@ import argparse
 import json
 from collections import Counter
 
-import numpy as np
-import torch
-
-from lerobot_fuse.policy.loading import load_policy_and_processors
-from lerobot_fuse.recipes.evaluation import _policy_input
 from lerobot_fuse.sim.env import FuseSimEnv
-from lerobot_fuse.sim.env_config import FuseSimEnvConfig
 from lerobot_fuse.sim.expert import touch_search_candidates
+from lerobot_fuse.sim.recorder import PolicyActor
 
 OUTCOMES = (
     "target first",
@@ -49,15 +44,12 @@ def outcome(squeezed: list[int], success: bool, wrong_lift: bool, target: int, t
 
 def replay(checkpoint: str, episodes: int, seed: int, instruction: str) -> list[dict]:
     """One record per episode: seed, success, the objects squeezed, target, twin, the leftmost and its kind."""
-    policy, preprocessor, postprocessor = load_policy_and_processors(checkpoint)
-    policy.config.n_action_steps = 1
-    env_kwargs = dict(task="tabletop", ambiguous_prob=1.0, instruction=instruction)
-    env = FuseSimEnv(sensors="all", **env_kwargs)
-    env_preprocessor, env_postprocessor = FuseSimEnvConfig(**env_kwargs).get_env_processors()
+    actor = PolicyActor(checkpoint, "tabletop", n_action_steps=1)
+    env = FuseSimEnv(task="tabletop", ambiguous_prob=1.0, instruction=instruction, sensors="all")
     records = []
     for episode in range(episodes):
         observation, info = env.reset(seed=seed + episode)
-        policy.reset()
+        actor.reset()
         scene = env.scene
         target = scene.target_index
         look_alikes = [
@@ -70,10 +62,7 @@ def replay(checkpoint: str, episodes: int, seed: int, instruction: str) -> list[
         leftmost = touch_search_candidates(scene, command_index=5)[0]
         squeezed, done = [], False
         while not done:
-            batch = _policy_input(observation, env_preprocessor, preprocessor, scene.instruction)
-            with torch.no_grad():
-                action = env_postprocessor({"action": postprocessor(policy.select_action(batch))})["action"]
-            observation, _, terminated, truncated, info = env.step(action[0].numpy().astype(np.float32))
+            observation, _, terminated, truncated, info = env.step(actor.act(observation, scene.instruction))
             done = terminated or truncated
             touching = env.held if env.held is not None else env.contact_object
             if touching is not None and (not squeezed or squeezed[-1] != touching):
