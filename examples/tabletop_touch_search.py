@@ -2,10 +2,10 @@
 
 For each episode (seeds `--seed`, `--seed + 1`, ... as `lerobot-eval --seed` uses them, every scene with a
 same-colour twin of another material, `--instruction` as `lerobot-eval --env.instruction`) it records the
-objects the fingers squeezed, in order, and sorts the episode into what the by-touch expert
+objects the fingers squeezed, in order, and sorts the episode (`OUTCOMES`) by what the by-touch expert
 (`sim record --tabletop-search by_touch`) would call it: the target felt first and lifted, the twin felt,
-let go and the target lifted after it (a search), the twin lifted, the twin felt and then no target, or
-nothing squeezed. It also says how often the first object felt is the leftmost candidate, the one the
+let go and the target lifted after it (a search), another object lifted, the twin felt and nothing lifted,
+or nothing lifted without the twin ever felt. It also says how often the first object felt is the leftmost candidate, the one the
 expert feels first. The policy draws a new action chunk every step (`lerobot-eval
 --policy.n_action_steps=1`, observation history kept); its sampling noise differs from `lerobot-eval`'s.
 
@@ -23,6 +23,9 @@ from collections import Counter
 from lerobot_fuse.sim.env import FuseSimEnv
 from lerobot_fuse.sim.expert import touch_search_candidates
 from lerobot_fuse.sim.recorder import PolicyActor
+from lerobot_fuse.vocabulary import COMMAND_INDEX
+
+VISUAL_TACTILE = COMMAND_INDEX[frozenset({"visual", "tactile"})]
 
 OUTCOMES = (
     "target first",
@@ -59,7 +62,7 @@ def replay(checkpoint: str, episodes: int, seed: int, instruction: str) -> list[
         ]
         twin = look_alikes[0]
         # The expert's order under the visual+tactile command, whatever command the policy is given.
-        leftmost = touch_search_candidates(scene, command_index=5)[0]
+        leftmost = touch_search_candidates(scene, command_index=VISUAL_TACTILE)[0]
         squeezed, done = [], False
         while not done:
             observation, _, terminated, truncated, info = env.step(actor.act(observation, scene.instruction))
