@@ -85,6 +85,59 @@ def test_missing_task_falls_back_to_simple_with_one_warning(caplog):
     assert sum("falls back" in r.message for r in caplog.records) == 1
 
 
+def test_a_modal_command_finds_its_entry_and_shared_ones_keep_what_their_entries_agree_on(caplog):
+    table = LanguageTable()
+    paper = template_commands("blue paper", "blue", "crinkly", "rustling")
+    bag = template_commands("blue bag", "blue, round", "crinkly", "rattling")
+    table.add("Grab the blue paper.", InstructionEntry.from_commands(paper))
+    table.add("Grab the blue bag.", InstructionEntry.from_commands(bag))
+    tactile, visual_tactile = COMMAND_ORDER.index("tactile"), COMMAND_ORDER.index("visual,tactile")
+    with caplog.at_level(logging.WARNING):
+        unique = table.entry("Grab the object that looks blue and feels crinkly.")
+        rephrased = table.entry(table.entry("Grab the blue bag.").rephrasings[visual_tactile][0])
+        shared = table.entry("Grab the object that feels crinkly.")
+    assert unique is table.entry("Grab the blue paper.")
+    assert rephrased is table.entry("Grab the blue bag.")
+    # Both objects feel crinkly: the command says nothing of colour shape or sound, so only touch stays.
+    assert shared.commands[tactile] == "Grab the object that feels crinkly."
+    assert shared.valid == [i == tactile for i in range(len(COMMAND_ORDER))]
+    assert not any("falls back" in r.message for r in caplog.records)
+    table.add(
+        "Grab the red duck.",
+        InstructionEntry.from_commands(template_commands("red duck", "red", "rubbery", None)),
+    )
+    assert table.entry("Grab the object that looks red.").commands[0] == "Grab the red duck."  # index rebuilt
+
+
+def test_acting_on_a_modal_command_tokenises_that_entrys_commands(backbone_dir):
+    """An environment instructing "looks blue and feels crinkly" gets the match token's touch command
+    "feels crinkly", as training did, not the whole instruction in its place."""
+    table = LanguageTable()
+    table.add(
+        "Grab the blue paper.",
+        InstructionEntry.from_commands(template_commands("blue paper", "blue", "crinkly", "rustling")),
+    )
+    step = FuseLanguageProcessorStep(
+        language_table=table.to_dict(),
+        tokenizer_name=str(backbone_dir / "vlm"),
+        max_length=16,
+        commands_at_inference=True,
+    )
+
+    def act(task: str) -> dict:
+        return step({TransitionKey.OBSERVATION: {}, TransitionKey.COMPLEMENTARY_DATA: {"task": [task]}})
+
+    by_command = act("Grab the object that looks blue and feels crinkly.")
+    by_name = act("Grab the blue paper.")
+    assert by_command[TransitionKey.COMPLEMENTARY_DATA]["task"] == [
+        "Grab the object that looks blue and feels crinkly."
+    ]  # acting keeps the instruction as given
+    for key in (COMMAND_TOKENS, COMMAND_VALID):
+        assert torch.equal(
+            by_command[TransitionKey.OBSERVATION][key], by_name[TransitionKey.OBSERVATION][key]
+        )
+
+
 def test_language_step_samples_only_when_actions_are_present(backbone_dir):
     table = LanguageTable()
     commands = template_commands("silver keys", "silver, large", "metallic, sharp", "jangly")

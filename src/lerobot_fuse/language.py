@@ -140,6 +140,16 @@ class InstructionEntry:
         return cls(commands=commands, valid=[bool(c) for c in commands], rephrasings=[[] for _ in commands])
 
 
+def _agreed_entry(entries: list[InstructionEntry]) -> InstructionEntry:
+    """One entry holding, per modal command, the command all `entries` share ("" where they differ)."""
+    commands = [
+        c if all(e.commands[i] == c for e in entries) else "" for i, c in enumerate(entries[0].commands)
+    ]
+    valid = [bool(c) and all(e.valid[i] for e in entries) for i, c in enumerate(commands)]
+    rephrasings = [entries[0].rephrasings[i] if c else [] for i, c in enumerate(commands)]
+    return InstructionEntry(commands=commands, valid=valid, rephrasings=rephrasings)
+
+
 @dataclass
 class LanguageTable:
     """All instructions of a data set, keyed by the simple instruction (the data set's `task`)."""
@@ -147,18 +157,31 @@ class LanguageTable:
     instructions: dict[str, InstructionEntry] = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
     _warned: bool = field(default=False, repr=False, compare=False)
+    _owners: dict[str, list[InstructionEntry]] | None = field(default=None, repr=False, compare=False)
+    _owners_size: int = field(default=-1, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.instructions)
 
     def add(self, task: str, entry: InstructionEntry) -> None:
         self.instructions[task] = entry
+        self._owners = None
 
     def entry(self, task: str) -> InstructionEntry:
-        """The entry of `task`; a task the table lacks falls back to simple-only, with one warning."""
+        """The entry of `task`, a simple instruction or one of the table's modal commands or rephrasings.
+
+        An environment may instruct with a modal command ("Grab the object that looks blue and feels
+        crinkly.") rather than the simple instruction the table is keyed by; that command's entries give
+        the other commands (what `match_source='generative'` scores touch against). Where it belongs to
+        several entries, a command is kept only where they all agree. A task found nowhere falls back to
+        simple-only, with one warning.
+        """
         found = self.instructions.get(task)
         if found is not None:
             return found
+        owners = self._owners_of(task)
+        if owners:
+            return owners[0] if len(owners) == 1 else _agreed_entry(owners)
         if not self._warned:
             logging.warning(
                 "FuSe language table has no entry for task %r%s: every modal command falls back to the "
@@ -168,6 +191,17 @@ class LanguageTable:
             )
             self._warned = True
         return InstructionEntry.simple_only(task)
+
+    def _owners_of(self, command: str) -> list[InstructionEntry]:
+        """The entries that hold `command` among their modal commands or rephrasings."""
+        if self._owners is None or self._owners_size != len(self.instructions):
+            self._owners = {}
+            for entry in self.instructions.values():
+                texts = {c for c in entry.commands if c} | {r for rs in entry.rephrasings for r in rs}
+                for text in texts:
+                    self._owners.setdefault(text, []).append(entry)
+            self._owners_size = len(self.instructions)
+        return self._owners.get(command, [])
 
     def to_dict(self) -> dict:
         return {
