@@ -157,15 +157,14 @@ class LanguageTable:
     instructions: dict[str, InstructionEntry] = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
     _warned: bool = field(default=False, repr=False, compare=False)
-    _owners: dict[str, list[InstructionEntry]] | None = field(default=None, repr=False, compare=False)
-    _owners_size: int = field(default=-1, repr=False, compare=False)
+    _by_command: dict[str, InstructionEntry] | None = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.instructions)
 
     def add(self, task: str, entry: InstructionEntry) -> None:
         self.instructions[task] = entry
-        self._owners = None
+        self._by_command = None
 
     def entry(self, task: str) -> InstructionEntry:
         """The entry of `task`, a simple instruction or one of the table's modal commands or rephrasings.
@@ -179,9 +178,11 @@ class LanguageTable:
         found = self.instructions.get(task)
         if found is not None:
             return found
-        owners = self._owners_of(task)
-        if owners:
-            return owners[0] if len(owners) == 1 else _agreed_entry(owners)
+        if self._by_command is None:
+            self._by_command = self._index_commands()
+        found = self._by_command.get(task)
+        if found is not None:
+            return found
         if not self._warned:
             logging.warning(
                 "FuSe language table has no entry for task %r%s: every modal command falls back to the "
@@ -192,16 +193,14 @@ class LanguageTable:
             self._warned = True
         return InstructionEntry.simple_only(task)
 
-    def _owners_of(self, command: str) -> list[InstructionEntry]:
-        """The entries that hold `command` among their modal commands or rephrasings."""
-        if self._owners is None or self._owners_size != len(self.instructions):
-            self._owners = {}
-            for entry in self.instructions.values():
-                texts = {c for c in entry.commands if c} | {r for rs in entry.rephrasings for r in rs}
-                for text in texts:
-                    self._owners.setdefault(text, []).append(entry)
-            self._owners_size = len(self.instructions)
-        return self._owners.get(command, [])
+    def _index_commands(self) -> dict[str, InstructionEntry]:
+        """Each modal command and rephrasing, with the entry it belongs to (agreed, where several)."""
+        owners: dict[str, list[InstructionEntry]] = {}
+        for entry in self.instructions.values():
+            texts = {c for c in entry.commands if c} | {r for rs in entry.rephrasings for r in rs}
+            for text in texts:
+                owners.setdefault(text, []).append(entry)
+        return {text: es[0] if len(es) == 1 else _agreed_entry(es) for text, es in owners.items()}
 
     def to_dict(self) -> dict:
         return {
