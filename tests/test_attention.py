@@ -1,5 +1,6 @@
 """The attention rules: masked sensors cannot influence anything, readouts are read by nobody else."""
 
+import pytest
 import torch
 from fuse_fixtures import TACTILE, VALID, WAVEFORM, raw_batch
 
@@ -89,3 +90,49 @@ def test_readouts_are_not_attended_by_observation_tokens(make_policy):
     readouts = model.config.num_readout_tokens
     assert torch.equal(before[:, :-readouts], after[:, :-readouts])
     assert not torch.allclose(before[:, -readouts:], after[:, -readouts:])
+
+
+def test_sensor_tokens_after_the_context_see_it_and_are_seen_only_by_state_readouts_and_actions():
+    roles = torch.tensor([Role.CONTEXT, Role.SENSOR, Role.SENSOR, Role.STATE, Role.READOUT])
+    visible = torch.ones(1, 5, dtype=torch.bool)
+    expected = torch.tensor(
+        [
+            [1, 0, 0, 0, 0],  # context: not the sensors
+            [1, 1, 1, 0, 0],  # sensors: context and each other
+            [1, 1, 1, 0, 0],
+            [1, 1, 1, 1, 0],  # state: context, sensors, itself
+            [1, 1, 1, 1, 1],  # readout: everything
+        ],
+        dtype=torch.bool,
+    )
+    assert torch.equal(prefix_attention(visible, roles)[0], expected)
+    full = with_action_suffix(prefix_attention(visible, roles), visible, roles, [True])
+    assert torch.equal(full[0, 5, :5], torch.tensor([1, 1, 1, 1, 0], dtype=torch.bool))
+
+
+def _camera_and_language_outputs(model, batch):
+    observation, sensors = model.observation_groups(batch)
+    prefix = model.action_prefix(observation, sensors)
+    names = [g.name for g in prefix]
+    context = names.index("language") + 1  # cameras then language open the prefix, sensors follow
+    assert all(name.startswith("camera:") for name in names[: context - 1]) and "tactile" in names[context:]
+    outputs = model.backbone.encode(prefix)
+    return outputs[:, : sum(g.tokens.shape[1] for g in prefix[:context])]
+
+
+def test_after_context_sensor_tokens_leave_the_camera_and_language_outputs_unchanged(make_policy):
+    batch_size = 2
+    for attention, unchanged in (("after_context", True), ("bidirectional", False)):
+        policy, pre, _ = make_policy(sensor_attention=attention)
+        model = policy.model.eval()
+        base = raw_batch(batch_size)
+        base.pop("action"), base.pop("action_is_pad")
+        touched = {**base, **{key: torch.rand_like(base[key]) for key in TACTILE}}
+        with torch.no_grad():
+            before = _camera_and_language_outputs(model, pre(dict(base)))
+            after = _camera_and_language_outputs(model, pre(dict(touched)))
+        assert torch.equal(before, after) == unchanged, attention
+        # The actions still read touch either way.
+        assert not torch.equal(_actions(policy, pre(dict(base))), _actions(policy, pre(dict(touched))))
+    with pytest.raises(ValueError, match="sensor_attention must be one of .*found 'one_way'"):
+        make_policy(sensor_attention="one_way")

@@ -4,7 +4,10 @@ The prefix is a list of token groups, each with a role:
 
 - ``CONTEXT``: cameras, language, tactile and audio tokens. One bidirectional block: every context token
   attends to every visible context token.
-- ``STATE``: proprioception. Attends to the visible context and to itself; context does not attend to it
+- ``SENSOR``: FuSe's tokens (tactile, audio, history, match) when `FuseConfig.sensor_attention` is
+  ``"after_context"``. Attend to the visible context and to each other; context does not attend to them,
+  so adding them leaves the camera and language outputs of a frozen trunk as they were before finetuning.
+- ``STATE``: proprioception. Attends to the visible context, sensors and itself; neither attends to it
   (SmolVLA's layout: the state opens a new block after images and language).
 - ``READOUT``: FuSe's language readout tokens. Attend to everything visible (context, state, readouts);
   nothing but readouts attends to them, so adding them never changes any other token's output.
@@ -34,13 +37,15 @@ class Role(IntEnum):
     CONTEXT = 0
     STATE = 1
     READOUT = 2
+    SENSOR = 3
 
 
 # ATTENDS[query_role][key_role]: may a query token of this role attend to a key token of that role?
 ATTENDS = {
-    Role.CONTEXT: {Role.CONTEXT: True, Role.STATE: False, Role.READOUT: False},
-    Role.STATE: {Role.CONTEXT: True, Role.STATE: True, Role.READOUT: False},
-    Role.READOUT: {Role.CONTEXT: True, Role.STATE: True, Role.READOUT: True},
+    Role.CONTEXT: {Role.CONTEXT: True, Role.STATE: False, Role.READOUT: False, Role.SENSOR: False},
+    Role.STATE: {Role.CONTEXT: True, Role.STATE: True, Role.READOUT: False, Role.SENSOR: True},
+    Role.READOUT: {Role.CONTEXT: True, Role.STATE: True, Role.READOUT: True, Role.SENSOR: True},
+    Role.SENSOR: {Role.CONTEXT: True, Role.STATE: False, Role.READOUT: False, Role.SENSOR: True},
 }
 
 

@@ -24,6 +24,8 @@ from lerobot_fuse.vocabulary import (
 
 SENSOR_NAMES = SENSORS
 AUXILIARY_PASS_LAYOUTS = ("packed", "masked", "shared_cameras")
+# How FuSe's new tokens join the prefix (lerobot_fuse.attention).
+SENSOR_ATTENTIONS = ("bidirectional", "after_context")
 # What may score `match_token` (lerobot_fuse.match_token).
 MATCH_SOURCES = ("contrastive", "generative")
 
@@ -132,6 +134,11 @@ class FuseConfig(PreTrainedConfig):
             cameras-only pass are unchanged, in the others the camera tokens do not see the pass's tactile
             and audio tokens (the sensor tokens and readouts still see the cameras). The action pass is
             the same in every layout.
+        sensor_attention: How FuSe's tokens (tactile, audio, and history and match tokens where on) join
+            the prefix. "bidirectional" (the default, the paper's): they share the cameras' and language's
+            block, every token attending to every other. "after_context": they attend to the cameras and
+            language, which do not attend to them, so a frozen trunk computes the camera and language
+            tokens exactly as the pretrained policy did; the action expert reads the new tokens as before.
         beta: Weight of the generative loss.
         lambda_: Weight of the contrastive loss (``lambda`` is a Python keyword).
         match_token: An extension, not in the paper (off by default): the contrastive head's score
@@ -207,6 +214,7 @@ class FuseConfig(PreTrainedConfig):
     max_description_length: int = 24
     generative_combinations_per_step: int = 7
     auxiliary_pass_layout: str = "packed"
+    sensor_attention: str = "bidirectional"
     beta: float = 1.0
     lambda_: float = 1.0
     match_token: bool = False
@@ -283,6 +291,10 @@ class FuseConfig(PreTrainedConfig):
             raise ValueError(
                 f"auxiliary_pass_layout must be one of {AUXILIARY_PASS_LAYOUTS}, "
                 f"found {self.auxiliary_pass_layout!r}"
+            )
+        if self.sensor_attention not in SENSOR_ATTENTIONS:
+            raise ValueError(
+                f"sensor_attention must be one of {SENSOR_ATTENTIONS}, found {self.sensor_attention!r}"
             )
         if not 1 <= self.generative_combinations_per_step <= NUM_COMBINATIONS:
             raise ValueError(

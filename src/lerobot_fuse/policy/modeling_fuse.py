@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import random
 from collections import deque
+from dataclasses import replace
 
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
@@ -127,6 +128,11 @@ class FuseModel(nn.Module):
         self._rng = random.Random(0)
 
     # --- observation tokens -------------------------------------------------------------------
+    @property
+    def sensor_role(self) -> Role:
+        """The attention role of FuSe's tokens in the prefix (`FuseConfig.sensor_attention`)."""
+        return Role.SENSOR if self.config.sensor_attention == "after_context" else Role.CONTEXT
+
     def sensor_groups(self, batch: dict[str, Tensor]) -> dict[str, TokenGroup]:
         """Tactile and audio token groups; absent optional sensors and invalid audio are masked."""
         config = self.config
@@ -163,7 +169,7 @@ class FuseModel(nn.Module):
                 mask = mask[:, None].expand(-1, window, -1).flatten(1)
             else:
                 tokens = self.tactile_encoder(torch.stack(frames, dim=1))
-            groups[TACTILE] = TokenGroup(TACTILE, Role.CONTEXT, tokens, mask)
+            groups[TACTILE] = TokenGroup(TACTILE, self.sensor_role, tokens, mask)
         if self.audio_encoder is not None:
             key = config.audio_mel_key
             expected = (config.audio_n_mels, config.audio_frames)
@@ -186,7 +192,7 @@ class FuseModel(nn.Module):
                 )
             tokens = self.audio_encoder(mel)
             groups[AUDIO] = TokenGroup(
-                AUDIO, Role.CONTEXT, tokens, present[:, None].expand(-1, tokens.shape[1])
+                AUDIO, self.sensor_role, tokens, present[:, None].expand(-1, tokens.shape[1])
             )
         return groups
 
@@ -206,11 +212,11 @@ class FuseModel(nn.Module):
             past, _ = split_window(STATE_WINDOW, window, 2, self.config.n_obs_steps)
             tokens = self.history.state_tokens(past, state)
             mask = torch.ones(tokens.shape[:2], dtype=torch.bool, device=tokens.device)
-            sensors[HISTORY] = TokenGroup(HISTORY, Role.CONTEXT, tokens, mask)
+            sensors[HISTORY] = TokenGroup(HISTORY, self.sensor_role, tokens, mask)
         if self.match_token is not None:
             with torch.no_grad():  # behaviour cloning never trains the auxiliary heads through the token
                 score, present = self._match_score(batch, observation, sensors)
-            sensors[MATCH] = self.match_token(score, present)
+            sensors[MATCH] = replace(self.match_token(score, present), role=self.sensor_role)
         return observation, sensors
 
     def _match_score(
