@@ -6,6 +6,11 @@ subcommands run the same LeRobot functions and carry the sensor files over
 (`lerobot_fuse.sensor_files.delete_episodes_with_sensor_files`, `split_with_sensor_files`,
 `aggregate_with_sensor_files`). ``merge`` is what a DAgger round on a multisensory task needs: the
 demonstrations and the takeovers recorded by `lerobot-fuse sim record --policy` become one training set.
+
+``copy-stats`` is FuSe's own: it gives a data set the normalisation statistics of another data set or of a
+policy checkpoint, for the features named. `lerobot-train` normalises a finetuning run with its data set's
+statistics, so a policy finetuned on the robot it was pretrained on starts from inputs and outputs scaled
+unlike those it learned; with the pretraining's statistics copied in, it starts where it stopped.
 """
 
 from __future__ import annotations
@@ -98,8 +103,92 @@ def _run_merge(args) -> int:
     return 0
 
 
+STATS_BACKUP = "meta/stats_before_copy.json"
+
+
+def read_stats(source: Path) -> dict[str, dict]:
+    """Normalisation statistics {feature: {stat: list}} of a data set root or a policy checkpoint dir.
+
+    A data set's are its ``meta/stats.json``; a checkpoint's are those its saved normaliser step holds
+    (``policy_preprocessor_step_*_normalizer_processor.safetensors``, LeRobot's processor files).
+
+    Raises:
+        FileNotFoundError: `source` holds neither.
+    """
+    import json
+
+    stats_file = source / "meta" / "stats.json"
+    if stats_file.is_file():
+        return json.loads(stats_file.read_text())
+    normalizers = sorted(source.glob("policy_preprocessor_step_*_normalizer_processor.safetensors"))
+    if not normalizers:
+        raise FileNotFoundError(
+            f"{source}: expected a data set root (meta/stats.json) or a policy checkpoint "
+            "(policy_preprocessor_step_*_normalizer_processor.safetensors), found neither"
+        )
+    from safetensors.torch import load_file
+
+    stats: dict[str, dict] = {}
+    for name, tensor in load_file(normalizers[0]).items():
+        feature, _, stat = name.rpartition(".")
+        stats.setdefault(feature, {})[stat] = tensor.tolist()
+    return stats
+
+
+def copy_stats(root: Path, source: Path, features: list[str]) -> dict[str, dict]:
+    """Replaces the statistics of `features` in `root`'s ``meta/stats.json`` by those of `source`.
+
+    The data set's own statistics are kept in ``meta/stats_before_copy.json`` (written once, so a second
+    copy does not overwrite the originals). Every statistic of a feature must have the data set's shape.
+
+    Returns:
+        The data set's statistics as written.
+
+    Raises:
+        KeyError: A feature is missing from the data set's or the source's statistics.
+        ValueError: A statistic's shape differs between them.
+    """
+    import json
+
+    import numpy as np
+
+    stats_file = root / "meta" / "stats.json"
+    if not stats_file.is_file():
+        raise FileNotFoundError(f"{root}: no meta/stats.json; expected a LeRobot data set root")
+    own = json.loads(stats_file.read_text())
+    theirs = read_stats(source)
+    for feature in features:
+        for where, stats in ((root, own), (source, theirs)):
+            if feature not in stats:
+                raise KeyError(f"{where}: no statistics for {feature!r}; it has {sorted(stats)}")
+        for stat, value in own[feature].items():
+            if stat not in theirs[feature]:
+                raise KeyError(f"{source}: {feature!r} has no {stat!r}; it has {sorted(theirs[feature])}")
+            if np.shape(value) != np.shape(theirs[feature][stat]):
+                raise ValueError(
+                    f"{source}: {feature}.{stat} has shape {np.shape(theirs[feature][stat])}, "
+                    f"expected the data set's {np.shape(value)}"
+                )
+    backup = root / STATS_BACKUP
+    if not backup.exists():
+        backup.write_text(stats_file.read_text())
+    for feature in features:
+        own[feature] = {stat: theirs[feature][stat] for stat in own[feature]}
+    stats_file.write_text(json.dumps(own, indent=4))
+    return own
+
+
+def _run_copy_stats(args) -> int:
+    try:
+        copy_stats(args.root, args.source, args.features)
+    except (KeyError, ValueError, FileNotFoundError) as error:
+        raise SystemExit(str(error).strip("'\"")) from None
+    log.info("copied the statistics of %s from %s into %s", args.features, args.source, args.root)
+    return 0
+
+
 def add_parser(subparsers) -> None:
-    """`lerobot-fuse edit-dataset {delete-episodes,split,merge}`: LeRobot's edits, sensor files carried over."""
+    """`lerobot-fuse edit-dataset {delete-episodes,split,merge,copy-stats}`."""
     parser = subparsers.add_parser(
         "edit-dataset", help="lerobot-edit-dataset's delete_episodes/split/merge, keeping FuSe's sensor files"
     )
@@ -136,3 +225,22 @@ def add_parser(subparsers) -> None:
     merge.add_argument("--out", type=Path, required=True, help="root of the merged data set (must not exist)")
     merge.add_argument("--new-repo-id", required=True, help="repo id of the merged data set")
     merge.set_defaults(func=_run_merge)
+    stats = operations.add_parser(
+        "copy-stats",
+        help="give a data set another data set's or a policy checkpoint's normalisation statistics",
+    )
+    stats.add_argument("--root", type=Path, required=True, help="root of the data set to edit (in place)")
+    stats.add_argument(
+        "--from",
+        dest="source",
+        type=Path,
+        required=True,
+        help="a data set root (meta/stats.json) or a policy checkpoint dir (its saved normaliser)",
+    )
+    stats.add_argument(
+        "--features",
+        nargs="+",
+        default=["observation.state", "action"],
+        help="features whose statistics to copy (default: observation.state action)",
+    )
+    stats.set_defaults(func=_run_copy_stats)
