@@ -10,8 +10,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from lerobot_fuse.edit_dataset import read_stats
 from lerobot_fuse.language import TargetCommands
 from lerobot_fuse.recipes.evaluation import two_stage_summary
 from lerobot_fuse.recipes.reproduce import (
@@ -93,6 +95,28 @@ def test_every_stage_ran_and_left_its_outputs(tiny_run):
     assert sorted(TargetCommands.from_dataset_root(tiny_run / "data/multisensory").episodes) == list(
         range(total)
     )
+    # Before any condition trains, the finetuning set gets the pretrained policy's state and action
+    # statistics (its own are kept); the conditions that finetune it do so at the scale's finetune_lr.
+    pretrained_model = tiny_run / "train/dagger_round1/checkpoints/last/pretrained_model"
+    stats_dir = tiny_run / "data/multisensory/meta"
+    copied, own = (
+        json.loads((stats_dir / name).read_text()) for name in ("stats.json", "stats_before_copy.json")
+    )
+    saved = read_stats(pretrained_model)
+    for feature in ("observation.state", "action"):
+        np.testing.assert_allclose(copied[feature]["mean"], saved[feature]["mean"], rtol=1e-6)
+    assert copied["action"]["mean"] != own["action"]["mean"]
+    lines = (tiny_run / "commands.sh").read_text().splitlines()
+    [copy_at] = [
+        i for i, line in enumerate(lines) if line.startswith("lerobot-fuse edit-dataset copy-stats ")
+    ]
+    for condition in CONDITIONS:
+        [at] = [
+            i for i, line in enumerate(lines) if f"--output_dir={tiny_run / 'train' / condition} " in line
+        ]
+        assert at > copy_at, condition
+        lr = SCALES["tiny"].lr if condition == "scratch" else SCALES["tiny"].finetune_lr
+        assert f"--policy.optimizer_lr={lr} " in lines[at], (condition, lines[at])
     # Stage 3: one lerobot-eval per condition and setting, with the episodes asked for.
     for condition in CONDITIONS:
         for setting in EVAL_SETTINGS:

@@ -123,7 +123,7 @@ class Run:
             json.dumps({"seconds": round(seconds, 1), "finished": time.time()})
         )
 
-    def common_train_overrides(self, steps: int, output_dir: Path) -> list[str]:
+    def common_train_overrides(self, steps: int, output_dir: Path, lr: float | None = None) -> list[str]:
         s = self.scale
         return [
             f"steps={steps}",
@@ -134,7 +134,7 @@ class Run:
             f"num_workers={s.num_workers}",
             "policy.device=cpu" if s.name != "paper" else "policy.device=cuda",
             f"policy.scheduler_warmup_steps={min(s.warmup_steps, max(1, steps // 10))}",
-            f"policy.optimizer_lr={s.lr}",
+            f"policy.optimizer_lr={s.lr if lr is None else lr}",
         ]
 
 
@@ -334,12 +334,29 @@ def condition_overrides(run: Run, condition: str) -> list[str]:
     if condition in FROZEN_VLM_CONDITIONS:
         overrides.append("policy.train_vlm=false")
     overrides += ["dataset.repo_id=fuse_sim/multisensory", f"dataset.root={run.data('multisensory')}"]
-    return overrides + run.common_train_overrides(run.scale.train_steps, run.out / "train" / condition)
+    lr = run.scale.finetune_lr if condition != "scratch" else None
+    return overrides + run.common_train_overrides(run.scale.train_steps, run.out / "train" / condition, lr)
+
+
+STATS_FEATURES = ("observation.state", "action")
+
+
+def _normalise_like_the_pretraining(run: Run) -> None:
+    """Gives the multisensory set the pretrained policy's state and action statistics (in place)."""
+    from lerobot_fuse.edit_dataset import copy_stats
+    from lerobot_fuse.recipes.runners import log_command
+
+    root = run.data("multisensory")
+    copy_stats(root, run.pretrained, list(STATS_FEATURES))
+    args = ["edit-dataset", "copy-stats", f"--root={root}", f"--from={run.pretrained}", "--features"]
+    log_command(run.commands, "lerobot-fuse", [*args, *STATS_FEATURES])
 
 
 def stage_train(run: Run) -> None:
     from lerobot_fuse.recipes.runners import run_train
 
+    if run.scale.pretraining_stats:
+        _normalise_like_the_pretraining(run)
     for condition in CONDITIONS:
         if (run.checkpoint(condition) / "config.json").is_file():
             logger.info("train: %s already trained, skipped", condition)

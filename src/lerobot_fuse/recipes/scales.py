@@ -36,6 +36,11 @@ class Scale:
         camera_size: Simulator camera side (the tiny VLM sees 64x64 images).
         warmup_steps: Learning-rate warmup of every run (the paper's 2k is longer than small runs).
         lr: Peak learning rate.
+        finetune_lr: Peak learning rate of the conditions that finetune the pretrained policy (None:
+            `lr`); scratch trains its random weights at `lr`.
+        pretraining_stats: Normalise the finetuning (multisensory) set with the pretrained policy's state
+            and action statistics (`lerobot-fuse edit-dataset copy-stats`) instead of its own, so every
+            finetuning condition starts from the policy as it was pretrained.
         videos: Evaluation episodes rendered to video per setting.
         episode_length: Evaluation episode limit in steps; 0 keeps each task's default (tiny runs cut
             episodes short: they test the plumbing, not the policy).
@@ -87,6 +92,8 @@ class Scale:
     camera_size: int = 64
     warmup_steps: int = 2000
     lr: float = 3e-4
+    finetune_lr: float | None = None
+    pretraining_stats: bool = False
     videos: int = 0
     episode_length: int = 0
     two_stage_conditions: tuple[str, ...] = ("fuse", "scratch")
@@ -123,6 +130,9 @@ SCALES: dict[str, Scale] = {
         eval_batch_size=1,
         two_stage_episodes=1,
         warmup_steps=1,
+        # Both finetuning choices of the `cpu` scale, so the tests see them.
+        finetune_lr=1e-4,
+        pretraining_stats=True,
         episode_length=3,
         two_stage_conditions=("fuse", "scratch", "no_aux", "contrastive_only", "generative_only"),
         dagger_rounds=1,
@@ -197,6 +207,12 @@ SCALES: dict[str, Scale] = {
         grounding_rephrase_prob=0.5,
         warmup_steps=100,
         lr=1e-3,
+        # Finetuned at the pretraining's 1e-3 on the multisensory set's own statistics, vision-only kept
+        # 71% of 200 tabletop scenes and 66% of the buttons the pretrained policy pressed in 75.5%; at 1e-4
+        # with the pretraining's statistics it keeps 73% and 76.5%, and FuSe gets 72% on tabletop (69.5%
+        # before); FuSe's buttons stay at 55% (docs/reproduce.md, "Where the finetuning starts").
+        finetune_lr=1e-4,
+        pretraining_stats=True,
         videos=1,
         dagger_rounds=2,
         eval_action_steps=1,
