@@ -107,7 +107,7 @@ STATS_BACKUP = "meta/stats_before_copy.json"
 
 
 def read_stats(source: Path) -> dict[str, dict]:
-    """Normalisation statistics {feature: {stat: list}} of a data set root or a policy checkpoint dir.
+    """Normalisation statistics {feature: {stat: array}} of a data set root or a policy checkpoint dir.
 
     A data set's are its ``meta/stats.json``; a checkpoint's are those its saved normaliser step holds
     (``policy_preprocessor_step_*_normalizer_processor.safetensors``, LeRobot's processor files).
@@ -115,11 +115,11 @@ def read_stats(source: Path) -> dict[str, dict]:
     Raises:
         FileNotFoundError: `source` holds neither.
     """
-    import json
+    from lerobot.datasets.io_utils import load_stats
 
-    stats_file = source / "meta" / "stats.json"
-    if stats_file.is_file():
-        return json.loads(stats_file.read_text())
+    stats = load_stats(source)
+    if stats is not None:
+        return stats
     normalizers = sorted(source.glob("policy_preprocessor_step_*_normalizer_processor.safetensors"))
     if not normalizers:
         raise FileNotFoundError(
@@ -128,10 +128,10 @@ def read_stats(source: Path) -> dict[str, dict]:
         )
     from safetensors.torch import load_file
 
-    stats: dict[str, dict] = {}
+    stats = {}
     for name, tensor in load_file(normalizers[0]).items():
         feature, _, stat = name.rpartition(".")
-        stats.setdefault(feature, {})[stat] = tensor.tolist()
+        stats.setdefault(feature, {})[stat] = tensor.numpy()
     return stats
 
 
@@ -148,14 +148,14 @@ def copy_stats(root: Path, source: Path, features: list[str]) -> dict[str, dict]
         KeyError: A feature is missing from the data set's or the source's statistics.
         ValueError: A statistic's shape differs between them.
     """
-    import json
+    import shutil
 
     import numpy as np
+    from lerobot.datasets.io_utils import load_stats, write_stats
 
-    stats_file = root / "meta" / "stats.json"
-    if not stats_file.is_file():
+    own = load_stats(root)
+    if own is None:
         raise FileNotFoundError(f"{root}: no meta/stats.json; expected a LeRobot data set root")
-    own = json.loads(stats_file.read_text())
     theirs = read_stats(source)
     for feature in features:
         for where, stats in ((root, own), (source, theirs)):
@@ -171,10 +171,10 @@ def copy_stats(root: Path, source: Path, features: list[str]) -> dict[str, dict]
                 )
     backup = root / STATS_BACKUP
     if not backup.exists():
-        backup.write_text(stats_file.read_text())
+        shutil.copyfile(root / "meta" / "stats.json", backup)
     for feature in features:
         own[feature] = {stat: theirs[feature][stat] for stat in own[feature]}
-    stats_file.write_text(json.dumps(own, indent=4))
+    write_stats(own, root)
     return own
 
 

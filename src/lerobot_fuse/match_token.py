@@ -72,10 +72,11 @@ class MatchToken(nn.Module):
         super().__init__()
         self.embed = nn.Linear(1, width)
 
-    def forward(self, score: Tensor, present: Tensor | None = None) -> TokenGroup:
-        """(B,) scores -> a one-token `MATCH` group; samples where `present` (B,) is False are masked."""
+    def forward(self, score: Tensor, present: Tensor | None = None, role: Role = Role.CONTEXT) -> TokenGroup:
+        """(B,) scores -> a one-token `MATCH` group of `role`; samples where `present` (B,) is False are
+        masked."""
         tokens = self.embed(score.detach()[:, None, None])
         mask = torch.ones(tokens.shape[:2], dtype=torch.bool, device=tokens.device)
         if present is not None:
             mask = mask & present[:, None]
-        return TokenGroup(MATCH, Role.CONTEXT, tokens, mask)
+        return TokenGroup(MATCH, role, tokens, mask)

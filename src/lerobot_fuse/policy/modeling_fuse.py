@@ -14,7 +14,6 @@ from __future__ import annotations
 import logging
 import random
 from collections import deque
-from dataclasses import replace
 
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
@@ -216,7 +215,7 @@ class FuseModel(nn.Module):
         if self.match_token is not None:
             with torch.no_grad():  # behaviour cloning never trains the auxiliary heads through the token
                 score, present = self._match_score(batch, observation, sensors)
-            sensors[MATCH] = replace(self.match_token(score, present), role=self.sensor_role)
+            sensors[MATCH] = self.match_token(score, present, self.sensor_role)
         return observation, sensors
 
     def _match_score(
