@@ -5,6 +5,8 @@ import torch
 
 from lerobot_fuse.input_probe import (
     derangement,
+    draw_frames,
+    parse_episodes,
     parse_state_slice,
     probe_inputs,
     swap_group,
@@ -116,3 +118,43 @@ def test_probe_reads_the_action_loss_unless_asked_for_the_total(
     assert total["task"] > action["task"] + 1e-3
     with pytest.raises(ValueError, match="loss: expected one of"):
         probe_inputs(checkpoint, dataset_root, "local/fuse_tiny", num_frames=8, seed=1, loss="bc")
+
+
+def test_episodes_are_read_from_indices_and_ranges():
+    assert parse_episodes("200:203,7, 9") == [200, 201, 202, 7, 9]
+    for text in ("3:3", "a", "1:2:3", "-1"):
+        with pytest.raises(ValueError, match="--episodes: expected 'I' or 'START:END'"):
+            parse_episodes(text)
+
+
+def test_frames_are_drawn_from_the_named_episodes_only():
+    frame_episodes = [0] * 5 + [1] * 4 + [2] * 6 + [3] * 3
+    drawn = draw_frames(frame_episodes, 6, seed=2, episodes=[1, 3])
+    assert len(drawn) == len(set(drawn)) == 6
+    assert {frame_episodes[i] for i in drawn} == {1, 3}
+    # Fewer eligible frames than asked for: all of them.
+    assert sorted(draw_frames(frame_episodes, 50, seed=2, episodes=[1, 3])) == list(range(5, 9)) + [
+        15,
+        16,
+        17,
+    ]
+    # Every episode named draws exactly what no selection draws.
+    assert draw_frames(frame_episodes, 6, seed=2, episodes=[0, 1, 2, 3]) == draw_frames(
+        frame_episodes, 6, seed=2, episodes=None
+    )
+    with pytest.raises(
+        ValueError, match=r"episodes \[7\] are not in the data set \(it has episodes 0 to 3\)"
+    ):
+        draw_frames(frame_episodes, 6, seed=2, episodes=[1, 7])
+    with pytest.raises(ValueError, match=r"at least 2 episodes, found \[2\]"):
+        draw_frames(frame_episodes, 6, seed=2, episodes=[2])
+
+
+def test_probe_of_some_episodes_reads_only_their_frames(make_policy, table_path, dataset_root, tmp_path):
+    _, checkpoint = _saved_policy(make_policy, table_path, tmp_path)
+    probe = {"num_frames": 8, "seed": 1, "groups": ()}
+    every = probe_inputs(checkpoint, dataset_root, "local/fuse_tiny", **probe)
+    named = probe_inputs(checkpoint, dataset_root, "local/fuse_tiny", episodes=[0, 1, 2], **probe)
+    some = probe_inputs(checkpoint, dataset_root, "local/fuse_tiny", episodes=[0, 2], **probe)
+    assert named == every
+    assert some["recorded"] != every["recorded"]

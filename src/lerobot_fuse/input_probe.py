@@ -127,6 +127,59 @@ def derangement(n: int, episodes: list[int], seed: int) -> list[int]:
     return [(i + 1) % n for i in range(n)]
 
 
+def parse_episodes(text: str) -> list[int]:
+    """Episode indices from "3,7,9", "200:300" (200 to 299) or a mix of both ("0:10,42").
+
+    Raises:
+        ValueError: When a part is neither an integer nor "START:END" with 0 <= START < END.
+    """
+    episodes: list[int] = []
+    for part in (p.strip() for p in text.split(",") if p.strip()):
+        bounds = part.split(":")
+        try:
+            numbers = [int(b) for b in bounds]
+        except ValueError:
+            numbers = []
+        if len(numbers) == 1 and numbers[0] >= 0:
+            episodes.append(numbers[0])
+        elif len(numbers) == 2 and 0 <= numbers[0] < numbers[1]:
+            episodes.extend(range(numbers[0], numbers[1]))
+        else:
+            raise ValueError(f"input probe: --episodes: expected 'I' or 'START:END' parts, found {part!r}")
+    return episodes
+
+
+def draw_frames(
+    frame_episodes: list[int], num_frames: int, seed: int, episodes: list[int] | None
+) -> list[int]:
+    """Indices of `num_frames` frames drawn uniformly without replacement, from `episodes` only if given.
+
+    Args:
+        frame_episodes: The episode index of every frame of the data set, in frame order.
+        num_frames: How many to draw (all of them when fewer are eligible).
+        seed: Seed of the draw.
+        episodes: The episodes to draw from (all when None), to probe one task's frames, say.
+
+    Raises:
+        ValueError: When an episode is not in the data set, or fewer than two are eligible (a swap
+            between frames of one episode would say little).
+    """
+    if episodes is None:
+        eligible = list(range(len(frame_episodes)))
+    else:
+        missing = sorted(set(episodes) - set(frame_episodes))
+        if missing:
+            raise ValueError(
+                f"input probe: episodes {missing[:10]} are not in the data set "
+                f"(it has episodes {min(frame_episodes)} to {max(frame_episodes)})"
+            )
+        wanted = set(episodes)
+        eligible = [i for i, episode in enumerate(frame_episodes) if episode in wanted]
+        if len(wanted) < 2:
+            raise ValueError(f"input probe: expected frames of at least 2 episodes, found {sorted(wanted)}")
+    return random.Random(seed).sample(eligible, min(num_frames, len(eligible)))
+
+
 def probe_inputs(
     policy_path: str | Path,
     dataset_root: str | Path,
@@ -136,6 +189,7 @@ def probe_inputs(
     device: str = "cpu",
     groups: tuple[str, ...] | None = None,
     loss: str = "action",
+    episodes: list[int] | None = None,
 ) -> dict[str, float]:
     """Loss of a checkpoint on data set frames as recorded and with each input group swapped.
 
@@ -175,8 +229,8 @@ def probe_inputs(
     dataset = LeRobotDataset(
         repo_id, root=dataset_root, delta_timestamps=resolve_delta_timestamps(policy.config, meta)
     )
-    rng = random.Random(seed)
-    indices = rng.sample(range(len(dataset)), min(num_frames, len(dataset)))
+    frame_episodes = [int(e) for e in dataset.hf_dataset["episode_index"]]
+    indices = draw_frames(frame_episodes, num_frames, seed, episodes)
     # With the sensor files, if any, and the tactile windows of a policy with observation history.
     window = (tuple(getattr(policy.config, "tactile_keys", ())), getattr(policy.config, "n_obs_steps", 1))
     items = [load_frame(dataset, i, *window) for i in indices]
@@ -230,6 +284,10 @@ def _run(args: argparse.Namespace) -> int:
             raise SystemExit(f"--groups: {error}") from None
     if unknown:
         raise SystemExit(f"--groups: expected names from {sorted(GROUP_PREFIXES)}, found {sorted(unknown)}")
+    try:
+        episodes = parse_episodes(args.episodes) if args.episodes else None
+    except ValueError as error:
+        raise SystemExit(str(error)) from None
     results = probe_inputs(
         args.policy_path,
         args.dataset_root,
@@ -239,6 +297,7 @@ def _run(args: argparse.Namespace) -> int:
         args.device,
         groups,
         args.loss,
+        episodes,
     )
     recorded = results["recorded"]
     print(f"{'input swapped':<16}{'loss':>10}{'gap':>10}")
@@ -263,6 +322,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--groups",
         default="",
         help=f"comma-separated subset of {','.join(GROUP_PREFIXES)}, camera:<name> or state:START:END",
+    )
+    parser.add_argument(
+        "--episodes",
+        default="",
+        help="draw the frames from these episodes only, e.g. 200:300 or 3,7,9 (default: all)",
     )
     parser.add_argument("--device", default="cpu")
     parser.add_argument(
