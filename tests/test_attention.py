@@ -4,7 +4,7 @@ import pytest
 import torch
 from fuse_fixtures import TACTILE, VALID, WAVEFORM, raw_batch
 
-from lerobot_fuse.attention import Role, prefix_attention, with_action_suffix
+from lerobot_fuse.attention import Role, position_ids, positions_taken, prefix_attention, with_action_suffix
 
 
 def test_rule_table_on_a_small_prefix():
@@ -136,3 +136,42 @@ def test_after_context_sensor_tokens_leave_the_camera_and_language_outputs_uncha
         assert not torch.equal(_actions(policy, pre(dict(base))), _actions(policy, pre(dict(touched))))
     with pytest.raises(ValueError, match="sensor_attention must be one of .*found 'one_way'"):
         make_policy(sensor_attention="one_way")
+
+
+def test_sensor_tokens_after_the_context_take_no_position():
+    roles = torch.tensor([Role.CONTEXT, Role.CONTEXT, Role.CONTEXT, Role.SENSOR, Role.SENSOR, Role.STATE])
+    # Six prefix tokens and two suffix tokens; the second row has an invisible context and sensor token.
+    visible = torch.tensor([[True] * 8, [True, False, True, True, False, True, True, True]])
+    assert position_ids(visible).tolist() == [list(range(8)), [0, 0, 1, 2, 2, 3, 4, 5]]
+    # The sensor tokens share the instruction's last position; everything else is numbered without them.
+    assert position_ids(visible, roles).tolist() == [[0, 1, 2, 2, 2, 3, 4, 5], [0, 0, 1, 1, 1, 2, 3, 4]]
+    # The same relative positions, shifted by the visible sensor tokens (2 and 1).
+    shifted = position_ids(visible, roles, shift_for_sensors=True)
+    assert shifted.tolist() == [[2, 3, 4, 4, 4, 5, 6, 7], [1, 1, 2, 2, 2, 3, 4, 5]]
+    assert positions_taken(visible[:, :6], roles).tolist() == [[4], [3]]
+    # Without sensor tokens the roles change nothing.
+    assert torch.equal(
+        position_ids(visible, torch.tensor([Role.CONTEXT] * 5 + [Role.STATE])), position_ids(visible)
+    )
+
+
+@pytest.mark.parametrize("backbone_type", ["smolvla", "pi0", "pi05"])
+@pytest.mark.parametrize("attention", ["after_context", "bidirectional"])
+def test_cached_sampling_gives_the_actions_the_positions_of_the_training_pass(make_policy, attention):
+    # One Euler step from t = 1 samples noise - v(noise, 1). The training pass at t = 1 with those actions
+    # as targets then has no error exactly when both passes number the prefix and actions alike (with
+    # after-context sensors and LeRobot's SmolVLA denoise_step, which numbers the actions on from every
+    # visible prefix token, the largest error was 2e-6 to 7e-3 on the tiny backbones).
+    policy, pre, _ = make_policy(sensor_attention=attention, num_denoising_steps=1)
+    model = policy.model.eval()
+    batch = pre(raw_batch(2))
+    generator = torch.Generator().manual_seed(0)
+    noise = torch.randn(2, policy.config.chunk_size, 7, generator=generator)
+    with torch.no_grad():
+        observation, sensors = model.observation_groups(batch)
+        prefix = model.action_prefix(observation, sensors)
+        sampled = model.backbone.sample_actions(prefix, observation, noise)
+        errors = model.backbone.action_loss(prefix, observation, sampled, noise, torch.ones(2))
+    roles = torch.cat([torch.full((g.tokens.shape[1],), int(g.role)) for g in prefix])
+    assert (roles == Role.SENSOR).any() == (attention == "after_context")
+    assert errors.max() < 1e-9, float(errors.max())

@@ -6,7 +6,8 @@ The prefix is a list of token groups, each with a role:
   attends to every visible context token.
 - ``SENSOR``: FuSe's tokens (tactile, audio, history, match) when `FuseConfig.sensor_attention` is
   ``"after_context"``. Attend to the visible context and to each other; context does not attend to them,
-  so adding them leaves the camera and language outputs of a frozen trunk as they were before finetuning.
+  so adding them leaves the camera and language outputs of a frozen trunk as they were before finetuning;
+  they take no rotary position either (`position_ids`), so no token after them moves.
 - ``STATE``: proprioception. Attends to the visible context, sensors and itself; neither attends to it
   (SmolVLA's layout: the state opens a new block after images and language).
 - ``READOUT``: FuSe's language readout tokens. Attend to everything visible (context, state, readouts);
@@ -96,9 +97,44 @@ def prefix_attention(visible: Tensor, roles: Tensor) -> Tensor:
     return attend | eye[None]
 
 
-def position_ids(visible: Tensor) -> Tensor:
-    """Rotary positions counting visible tokens only, as SmolVLA does for padding."""
-    return torch.cumsum(visible.long(), dim=1) - 1
+def position_ids(visible: Tensor, roles: Tensor | None = None, shift_for_sensors: bool = False) -> Tensor:
+    """Rotary positions counting visible tokens only, as SmolVLA does for padding.
+
+    With `roles`, ``SENSOR`` tokens (``sensor_attention="after_context"``) do not advance the count: they
+    share the position of the token before them (the instruction's last), and every other token keeps
+    the position it had without them. SmolVLA needs unchanged absolute positions: its cross-attention
+    layers read the prefix's keys after rotation and number the action expert's queries from 0, so only
+    then does a frozen trunk compute for the pretrained tokens what it did before finetuning (the `cpu`
+    run's untrained after-context FuSe on buttons frames: behaviour-cloning loss 0.491 with every token
+    counted, 0.480 with the sensor tokens numbered on, 0.472 with this rule, 0.471 with them masked).
+    `shift_for_sensors` adds the number S of visible sensor tokens
+    of the sequence to every position: the same relative positions, for trunks whose rotary attention
+    reads nothing else (pi0, pi05) and whose LeRobot denoising numbers the suffix on from the count of
+    all visible prefix tokens.
+
+    Args:
+        visible: (B, L) visibility.
+        roles: (L,) or (B, L) roles of the first tokens; tokens past them (a suffix) count as usual.
+        shift_for_sensors: Add S to every position (see above).
+    """
+    if roles is None:
+        return torch.cumsum(visible.long(), dim=1) - 1
+    sensor = _sensor_tokens(visible, roles)
+    positions = torch.cumsum((visible & ~sensor).long(), dim=1) - 1
+    if shift_for_sensors:
+        positions = positions + (visible & sensor).sum(dim=1, keepdim=True)
+    return positions
+
+
+def positions_taken(visible: Tensor, roles: Tensor) -> Tensor:
+    """(B, 1) how many positions a prefix takes for the suffix after it: its visible non-sensor tokens."""
+    return (visible & ~_sensor_tokens(visible, roles)).sum(dim=1, keepdim=True)
+
+
+def _sensor_tokens(visible: Tensor, roles: Tensor) -> Tensor:
+    """(B, L) bool: which tokens are ``SENSOR`` tokens (`roles` may cover only the first of the L)."""
+    roles = roles if roles.ndim == 2 else roles[None].expand(visible.shape[0], -1)
+    return torch.nn.functional.pad(roles == int(Role.SENSOR), (0, visible.shape[1] - roles.shape[1]))
 
 
 @dataclass
@@ -153,14 +189,14 @@ def batch_segments(
             visible.append(torch.nn.functional.pad(seen, (0, pad), value=False))
             padded_roles = torch.nn.functional.pad(role, (0, pad), value=int(Role.CONTEXT))
             roles.append(padded_roles[None].expand(tokens.shape[0], -1))
-        visible_all = torch.cat(visible)
+        visible_all, all_roles = torch.cat(visible), torch.cat(roles)
         batches.append(
             SegmentBatch(
                 indices=indices,
                 lengths=[segments[i][0].shape[1] for i in indices],
                 embeddings=torch.cat(embeddings),
-                attention=prefix_attention(visible_all, torch.cat(roles)),
-                positions=position_ids(visible_all),
+                attention=prefix_attention(visible_all, all_roles),
+                positions=position_ids(visible_all, all_roles),
             )
         )
     return batches
@@ -191,16 +227,17 @@ def shared_block_attention(
     total = size + sum(visible.shape[1] for visible, _ in segments)
     attention = torch.zeros(batch, total, total, dtype=torch.bool, device=shared_visible.device)
     attention[:, :size, :size] = prefix_attention(shared_visible, shared_roles)
-    positions = [position_ids(shared_visible)]
+    positions = [position_ids(shared_visible, shared_roles)]
     start = size
     for (visible, roles), sees in zip(segments, sees_shared, strict=True):
         end = start + visible.shape[1]
         # The segment as the tail of a prefix [shared, segment]: its rows of that prefix's mask.
         joint_visible = torch.cat([shared_visible & sees, visible], dim=1)
-        joint = prefix_attention(joint_visible, torch.cat([shared_roles, roles]))[:, size:]
+        joint_roles = torch.cat([shared_roles, roles])
+        joint = prefix_attention(joint_visible, joint_roles)[:, size:]
         attention[:, start:end, :size] = joint[:, :, :size]
         attention[:, start:end, start:end] = joint[:, :, size:]
-        positions.append(position_ids(joint_visible)[:, size:])
+        positions.append(position_ids(joint_visible, joint_roles)[:, size:])
         start = end
     return attention, torch.cat(positions, dim=1)
 

@@ -139,7 +139,7 @@ class Backbone(nn.Module, ABC):
     def encode(self, groups: list[TokenGroup]) -> Tensor:
         """Runs the trunk over a prefix; returns its output tokens (B, L, width)."""
         embeddings, visible, roles = concat_groups(groups)
-        return self.run_prefix(embeddings, prefix_attention(visible, roles), position_ids(visible))
+        return self.run_prefix(embeddings, prefix_attention(visible, roles), position_ids(visible, roles))
 
     def encode_segments(self, segments: list[list[TokenGroup]]) -> list[Tensor]:
         """Runs the trunk over several independent prefixes; returns each one's output tokens.

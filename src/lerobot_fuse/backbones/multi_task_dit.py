@@ -303,7 +303,7 @@ class MultiTaskDiTBackbone(Backbone):
     def conditioning(self, prefix: list[TokenGroup], observation: Observation) -> Tensor:
         """LeRobot's conditioning vector followed by the pooled fusion output of the prefix (B, C + width)."""
         embeddings, visible, roles = concat_groups(prefix)
-        outputs = self.run_prefix(embeddings, prefix_attention(visible, roles), position_ids(visible))
+        outputs = self.run_prefix(embeddings, prefix_attention(visible, roles), position_ids(visible, roles))
         hidden = ~visible | (roles == int(Role.READOUT))[None]
         pooled = self.pooling(outputs, padding=hidden)
         return torch.cat([observation.action_inputs["conditioning"], pooled], dim=-1)

@@ -395,7 +395,9 @@ class PaliGemmaBackbone(Backbone):
         dtype = self._trunk_dtype()
         (_, suffix_out), _ = self.trunk.forward(
             attention_mask=prepare_attention_masks_4d(attention),
-            position_ids=position_ids(torch.cat([visible, suffix_visible], dim=1)),
+            position_ids=position_ids(
+                torch.cat([visible, suffix_visible], dim=1), roles, shift_for_sensors=True
+            ),
             past_key_values=None,
             inputs_embeds=[embeddings.to(dtype), suffix.to(dtype)],
             use_cache=False,
@@ -412,7 +414,7 @@ class PaliGemmaBackbone(Backbone):
         noise = self.core.sample_noise(shape, embeddings.device) if noise is None else self.pad_actions(noise)
         _, cache = self.trunk.forward(
             attention_mask=prepare_attention_masks_4d(prefix_attention(visible, roles)),
-            position_ids=position_ids(visible),
+            position_ids=position_ids(visible, roles, shift_for_sensors=True),
             past_key_values=None,
             inputs_embeds=[embeddings.to(self._trunk_dtype()), None],
             use_cache=True,

@@ -17,7 +17,7 @@ from lerobot.configs import PreTrainedConfig
 from lerobot.policies.common.flow_matching import euler_integrate
 from lerobot.policies.common.vla_utils import pad_vector, resize_with_pad
 from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
-from lerobot.policies.smolvla.modeling_smolvla import VLAFlowMatching
+from lerobot.policies.smolvla.modeling_smolvla import VLAFlowMatching, make_att_2d_masks
 from lerobot.utils.constants import OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
 from torch import Tensor
 
@@ -27,6 +27,7 @@ from lerobot_fuse.attention import (
     causal_blocks,
     concat_groups,
     position_ids,
+    positions_taken,
     prefix_attention,
     with_action_suffix,
 )
@@ -192,7 +193,7 @@ class SmolVLABackbone(Backbone):
         )
         (_, suffix_out), _ = self.vlm.forward(
             attention_mask=attention,
-            position_ids=position_ids(torch.cat([visible, suffix_visible], dim=1)),
+            position_ids=position_ids(torch.cat([visible, suffix_visible], dim=1), roles),
             past_key_values=None,
             inputs_embeds=[embeddings, suffix],
             use_cache=False,
@@ -208,16 +209,34 @@ class SmolVLABackbone(Backbone):
         noise = self.flow.sample_noise(shape, embeddings.device) if noise is None else self.pad_actions(noise)
         _, cache = self.vlm.forward(
             attention_mask=prefix_attention(visible, roles),
-            position_ids=position_ids(visible),
+            position_ids=position_ids(visible, roles),
             past_key_values=None,
             inputs_embeds=[embeddings, None],
             use_cache=True,
         )
         actions = euler_integrate(
-            lambda x_t, t: self.flow.denoise_step(
-                prefix_pad_masks=visible, past_key_values=cache, x_t=x_t, timestep=t
-            ),
+            lambda x_t, t: self._denoise_step(visible, roles, cache, x_t, t),
             noise,
             self.smolvla_config.num_steps,
         )
         return actions[..., : self.action_dim]
+
+    def _denoise_step(self, visible: Tensor, roles: Tensor, cache, x_t: Tensor, t: Tensor) -> Tensor:
+        """LeRobot's `VLAFlowMatching.denoise_step` over a cached prefix, with the suffix numbered on from
+        the positions the prefix takes (`positions_taken`): FuSe's after-context tokens take none, as in
+        the training pass (LeRobot's numbers it on from every visible prefix token)."""
+        suffix, suffix_visible, suffix_blocks = self.flow.embed_suffix(x_t, t)
+        batch, prefix_len = visible.shape
+        prefix_keys = visible[:, None, :].expand(batch, suffix.shape[1], prefix_len)
+        attention = torch.cat([prefix_keys, make_att_2d_masks(suffix_visible, suffix_blocks)], dim=2)
+        positions = positions_taken(visible, roles) + torch.cumsum(suffix_visible, dim=1) - 1
+        (_, suffix_out), _ = self.vlm.forward(
+            attention_mask=attention,
+            position_ids=positions,
+            past_key_values=cache,
+            inputs_embeds=[None, suffix],
+            use_cache=self.smolvla_config.use_cache,
+        )
+        if cache is not None:
+            cache.crop(prefix_len)  # the self-attention layers appended the suffix's keys and values
+        return self.flow.action_out_proj(suffix_out[:, -self.smolvla_config.chunk_size :].float())

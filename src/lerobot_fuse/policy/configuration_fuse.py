@@ -137,8 +137,10 @@ class FuseConfig(PreTrainedConfig):
         sensor_attention: How FuSe's tokens (tactile, audio, and history and match tokens where on) join
             the prefix. "bidirectional" (the default, the paper's): they share the cameras' and language's
             block, every token attending to every other. "after_context": they attend to the cameras and
-            language, which do not attend to them, so a frozen trunk computes the camera and language
-            tokens exactly as the pretrained policy did; the action expert reads the new tokens as before.
+            language, which do not attend to them, and take no rotary position (`attention.position_ids`),
+            so a frozen trunk computes the camera and language tokens exactly as the pretrained policy did
+            and the state and action tokens keep their positions; the state and action expert read the new
+            tokens as before.
         beta: Weight of the generative loss.
         lambda_: Weight of the contrastive loss (``lambda`` is a Python keyword).
         match_token: An extension, not in the paper (off by default): the contrastive head's score
