@@ -20,6 +20,7 @@ from lerobot_fuse.recipes.reproduce import (
     CONDITIONS,
     EVAL_SETTINGS,
     FROZEN_VLM_CONDITIONS,
+    FUSE_CONDITIONS,
     PRETRAINED_REFERENCE,
     PRETRAINED_SETTINGS,
     TRAIN_TASKS,
@@ -117,6 +118,13 @@ def test_every_stage_ran_and_left_its_outputs(tiny_run):
         assert at > copy_at, condition
         lr = SCALES["tiny"].lr if condition == "scratch" else SCALES["tiny"].finetune_lr
         assert f"--policy.optimizer_lr={lr} " in lines[at], (condition, lines[at])
+        # The frozen-VLM FuSe conditions put FuSe's tokens after the context; scratch keeps the paper's.
+        frozen = condition in FROZEN_VLM_CONDITIONS
+        attention = SCALES["tiny"].sensor_attention if frozen else "bidirectional"
+        assert attention != "bidirectional" or not frozen  # so the check below can fail
+        if condition in FUSE_CONDITIONS:
+            model = tiny_run / "train" / condition / "checkpoints/last/pretrained_model"
+            assert json.loads((model / "config.json").read_text())["sensor_attention"] == attention, condition
     # Stage 3: one lerobot-eval per condition and setting, with the episodes asked for.
     for condition in CONDITIONS:
         for setting in EVAL_SETTINGS:

@@ -332,7 +332,7 @@ def condition_overrides(run: Run, condition: str) -> list[str]:
     if condition != "vision_only":
         overrides.append(f"model_size={run.scale.model_size}")
     if condition in FROZEN_VLM_CONDITIONS:
-        overrides.append("policy.train_vlm=false")
+        overrides += ["policy.train_vlm=false", f"policy.sensor_attention={run.scale.sensor_attention}"]
     overrides += ["dataset.repo_id=fuse_sim/multisensory", f"dataset.root={run.data('multisensory')}"]
     lr = run.scale.finetune_lr if condition != "scratch" else None
     return overrides + run.common_train_overrides(run.scale.train_steps, run.out / "train" / condition, lr)

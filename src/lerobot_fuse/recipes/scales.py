@@ -41,6 +41,10 @@ class Scale:
         pretraining_stats: Normalise the finetuning (multisensory) set with the pretrained policy's state
             and action statistics (`lerobot-fuse edit-dataset copy-stats`) instead of its own, so every
             finetuning condition starts from the policy as it was pretrained.
+        sensor_attention: `FuseConfig.sensor_attention` of the FuSe conditions that finetune the
+            pretrained policy with its VLM frozen; scratch, whose VLM trains, keeps the paper's
+            ``bidirectional``. ``after_context`` leaves the frozen trunk computing the pretrained tokens
+            as before finetuning.
         videos: Evaluation episodes rendered to video per setting.
         episode_length: Evaluation episode limit in steps; 0 keeps each task's default (tiny runs cut
             episodes short: they test the plumbing, not the policy).
@@ -94,6 +98,7 @@ class Scale:
     lr: float = 3e-4
     finetune_lr: float | None = None
     pretraining_stats: bool = False
+    sensor_attention: str = "bidirectional"
     videos: int = 0
     episode_length: int = 0
     two_stage_conditions: tuple[str, ...] = ("fuse", "scratch")
@@ -130,9 +135,10 @@ SCALES: dict[str, Scale] = {
         eval_batch_size=1,
         two_stage_episodes=1,
         warmup_steps=1,
-        # Both finetuning choices of the `cpu` scale, so the tests see them.
+        # The finetuning choices of the `cpu` scale, so the tests see them.
         finetune_lr=1e-4,
         pretraining_stats=True,
+        sensor_attention="after_context",
         episode_length=3,
         two_stage_conditions=("fuse", "scratch", "no_aux", "contrastive_only", "generative_only"),
         dagger_rounds=1,
@@ -213,6 +219,9 @@ SCALES: dict[str, Scale] = {
         # before); FuSe's buttons stay at 55% (docs/reproduce.md, "Where the finetuning starts").
         finetune_lr=1e-4,
         pretraining_stats=True,
+        # With FuSe's tokens after the context, taking no position, FuSe keeps 66% of 200 buttons scenes
+        # against 55% (p = 0.005) and is level on tabletop (docs/reproduce.md, "Where FuSe's buttons go").
+        sensor_attention="after_context",
         videos=1,
         dagger_rounds=2,
         eval_action_steps=1,
