@@ -107,10 +107,9 @@ def position_ids(visible: Tensor, roles: Tensor | None = None, shift_for_sensors
     then does a frozen trunk compute for the pretrained tokens what it did before finetuning (the `cpu`
     run's untrained after-context FuSe on buttons frames: behaviour-cloning loss 0.491 with every token
     counted, 0.480 with the sensor tokens numbered on, 0.472 with this rule, 0.471 with them masked).
-    `shift_for_sensors` adds the number S of visible sensor tokens
-    of the sequence to every position: the same relative positions, for trunks whose rotary attention
-    reads nothing else (pi0, pi05) and whose LeRobot denoising numbers the suffix on from the count of
-    all visible prefix tokens.
+    `shift_for_sensors` adds the number S of visible sensor tokens of the sequence to every position: the
+    same relative positions, for trunks whose rotary attention reads nothing else (pi0, pi05) and whose
+    LeRobot denoising numbers the suffix on from the count of all visible prefix tokens.
 
     Args:
         visible: (B, L) visibility.

@@ -222,9 +222,12 @@ class SmolVLABackbone(Backbone):
         return actions[..., : self.action_dim]
 
     def _denoise_step(self, visible: Tensor, roles: Tensor, cache, x_t: Tensor, t: Tensor) -> Tensor:
-        """LeRobot's `VLAFlowMatching.denoise_step` over a cached prefix, with the suffix numbered on from
-        the positions the prefix takes (`positions_taken`): FuSe's after-context tokens take none, as in
-        the training pass (LeRobot's numbers it on from every visible prefix token)."""
+        """The velocity at (x_t, t) over a cached prefix: LeRobot's `VLAFlowMatching.denoise_step`, with
+        the suffix numbered on from the positions the prefix takes (`positions_taken`).
+
+        FuSe's after-context tokens take none, as in the training pass; LeRobot's step numbers the suffix
+        on from every visible prefix token.
+        """
         suffix, suffix_visible, suffix_blocks = self.flow.embed_suffix(x_t, t)
         batch, prefix_len = visible.shape
         prefix_keys = visible[:, None, :].expand(batch, suffix.shape[1], prefix_len)
