@@ -90,7 +90,10 @@ def run_eval(
     `make_pre_post_processors`, `make_env_pre_post_processors`, `eval_policy_all`); the one difference
     is that only `videos` episodes are rendered (`eval_main` always renders 10). With `policy_cache`,
     the policy and its processors built for a checkpoint are reused by later evaluations of it with
-    the same ``--policy.*`` arguments.
+    the same ``--policy.*`` arguments and seed, which then also start from the random state that
+    building them left: building a policy draws random initial weights before loading the checkpoint's,
+    so without that a cached evaluation sampled other flow-matching noise than the same command run
+    alone (`lerobot-eval` from `commands.sh`), and its result depended on the evaluations before it.
 
     Returns:
         LeRobot's eval info (`overall`, `per_task`, `per_group`).
@@ -102,7 +105,7 @@ def run_eval(
     from lerobot.envs import close_envs, make_env, make_env_pre_post_processors
     from lerobot.policies import make_policy, make_pre_post_processors
     from lerobot.scripts.lerobot_eval import eval_policy_all
-    from lerobot.utils.random_utils import set_seed
+    from lerobot.utils.random_utils import get_rng_state, set_rng_state, set_seed
 
     log_command(commands_file, "lerobot-eval", args)
     saved_argv = list(args)
@@ -115,9 +118,12 @@ def run_eval(
     output_dir.mkdir(parents=True, exist_ok=True)
     envs = make_env(cfg.env, n_envs=cfg.eval.batch_size, use_async_envs=cfg.eval.use_async_envs)
     # A checkpoint evaluated with other policy options (masked sensors, actions per chunk) is another policy.
-    key = json.dumps([str(cfg.policy.pretrained_path), sorted(a for a in args if a.startswith("--policy."))])
+    key = json.dumps(
+        [str(cfg.policy.pretrained_path), sorted(a for a in args if a.startswith("--policy.")), cfg.seed]
+    )
     if policy_cache is not None and key in policy_cache:
-        policy, preprocessor, postprocessor = policy_cache[key]
+        policy, preprocessor, postprocessor, built_state = policy_cache[key]
+        set_rng_state(built_state)  # as if built again: `make_env` draws nothing
     else:
         policy = make_policy(cfg=cfg.policy, env_cfg=cfg.env, rename_map=cfg.rename_map)
         preprocessor, postprocessor = make_pre_post_processors(
@@ -130,7 +136,7 @@ def run_eval(
         )
         if policy_cache is not None:
             policy_cache.clear()  # one checkpoint at a time
-            policy_cache[key] = (policy, preprocessor, postprocessor)
+            policy_cache[key] = (policy, preprocessor, postprocessor, get_rng_state())
     policy.eval()
     env_preprocessor, env_postprocessor = make_env_pre_post_processors(env_cfg=cfg.env, policy_cfg=cfg.policy)
     with torch.no_grad():
