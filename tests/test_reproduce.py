@@ -111,6 +111,7 @@ def test_every_stage_ran_and_left_its_outputs(tiny_run):
     [copy_at] = [
         i for i, line in enumerate(lines) if line.startswith("lerobot-fuse edit-dataset copy-stats ")
     ]
+    assert SCALES["tiny"].sensor_attention == "after_context"  # so the layout check below can fail
     for condition in CONDITIONS:
         [at] = [
             i for i, line in enumerate(lines) if f"--output_dir={tiny_run / 'train' / condition} " in line
@@ -119,9 +120,7 @@ def test_every_stage_ran_and_left_its_outputs(tiny_run):
         lr = SCALES["tiny"].lr if condition == "scratch" else SCALES["tiny"].finetune_lr
         assert f"--policy.optimizer_lr={lr} " in lines[at], (condition, lines[at])
         # The frozen-VLM FuSe conditions put FuSe's tokens after the context; scratch keeps the paper's.
-        frozen = condition in FROZEN_VLM_CONDITIONS
-        attention = SCALES["tiny"].sensor_attention if frozen else "bidirectional"
-        assert attention != "bidirectional" or not frozen  # so the check below can fail
+        attention = SCALES["tiny"].sensor_attention if condition in FROZEN_VLM_CONDITIONS else "bidirectional"
         if condition in FUSE_CONDITIONS:
             model = tiny_run / "train" / condition / "checkpoints/last/pretrained_model"
             assert json.loads((model / "config.json").read_text())["sensor_attention"] == attention, condition

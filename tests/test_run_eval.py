@@ -47,8 +47,10 @@ def test_a_cached_evaluation_draws_what_the_same_command_alone_draws(tabletop_fu
 
     cache: dict = {}
     run_eval(_eval_args(tabletop_fuse_checkpoint, "tabletop", tmp_path / "cached"), policy_cache=cache)
+    [(built, *_)] = cache.values()
     run_eval(_eval_args(tabletop_fuse_checkpoint, "buttons", tmp_path / "cached"), policy_cache=cache)
     after_cached = torch.get_rng_state()
-    assert len(cache) == 1  # the second evaluation reused the policy
+    [(reused, *_)] = cache.values()
+    assert reused is built  # the second evaluation reused the policy
     run_eval(_eval_args(tabletop_fuse_checkpoint, "buttons", tmp_path / "alone"))
     assert torch.equal(after_cached, torch.get_rng_state())

@@ -73,8 +73,10 @@ class MatchToken(nn.Module):
         self.embed = nn.Linear(1, width)
 
     def forward(self, score: Tensor, present: Tensor | None = None, role: Role = Role.CONTEXT) -> TokenGroup:
-        """(B,) scores -> a one-token `MATCH` group of `role`; samples where `present` (B,) is False are
-        masked."""
+        """(B,) scores -> a one-token `MATCH` group of `role`.
+
+        Samples where `present` (B,) is False are masked.
+        """
         tokens = self.embed(score.detach()[:, None, None])
         mask = torch.ones(tokens.shape[:2], dtype=torch.bool, device=tokens.device)
         if present is not None:
