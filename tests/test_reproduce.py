@@ -241,6 +241,18 @@ def test_small_scale_reports_the_bag_comparison_alone(tiny_run, tmp_path):
     assert json.loads((out / "results.json").read_text())["bag"]["policies"]["fuse"]["n"] == 1
 
 
+def test_a_run_without_its_bag_stages_reports_the_rest_and_says_what_is_missing(tiny_run, tmp_path):
+    # The `cpu` scale's bag stages take as long as the rest: a run may stop before them and report.
+    out = tmp_path / "no_bag"
+    shutil.copytree(tiny_run, out, ignore=shutil.ignore_patterns("bag"))
+    stage_report(Run(SCALES["tiny"], out))
+    text = (out / "results.md").read_text()
+    assert "## Success rate per task" in text
+    assert f"Not run yet: no bag evaluations under {out / 'bag' / 'eval'}" in text
+    assert "--stages record_bag train_bag evaluate_bag describe_bag report` adds them" in text
+    assert "bag" not in json.loads((out / "results.json").read_text())
+
+
 def test_the_backbone_is_grounded_on_the_scales_commands(tmp_path):
     from dataclasses import replace
 

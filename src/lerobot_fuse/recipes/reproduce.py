@@ -36,7 +36,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from lerobot_fuse.recipes.scales import SCALES, Scale
-from lerobot_fuse.recipes.stages import STAGE_NAMES
+from lerobot_fuse.recipes.stages import BAG_STAGES, STAGE_NAMES
 
 logger = logging.getLogger(__name__)
 
@@ -649,8 +649,15 @@ def stage_report(run: Run) -> None:
     results["scale"] = s.__dict__
     results["stage_seconds"] = timings
     bag_text = ""
-    if "evaluate_bag" in s.stages:
+    if "evaluate_bag" in s.stages and (_bag(run) / "eval").is_dir():
         results["bag"], bag_text = _bag_report(run)
+    elif "evaluate_bag" in s.stages:
+        # The bag stages take about as long as all the others on 2 CPU cores; a run may leave them for later.
+        bag_text = (
+            "## Bag: FuSe against vision-only (the task sight cannot solve)\n\n"
+            f"Not run yet: no bag evaluations under {_bag(run) / 'eval'}. `lerobot-fuse reproduce --scale "
+            f"{s.name} --out {run.out} --stages {' '.join(BAG_STAGES)} report` adds them."
+        )
     (run.out / "results.json").write_text(json.dumps(results, indent=2))
     wall = (
         f"Stage wall times (s): {', '.join(f'{k} {v:.0f}' for k, v in timings.items()) or 'n/a'} (each is "
