@@ -588,6 +588,9 @@ def stage_describe_bag(run: Run) -> None:
     _add_job_seconds(run, "describe_fuse", time.perf_counter() - start)
 
 
+BAG_HEADING = "## Bag: FuSe against vision-only (the task sight cannot solve)"
+
+
 def _bag_report(run: Run) -> tuple[dict, str]:
     """The bag comparison's results and its Markdown section; writes ``bag/bag_match.{json,png}``."""
     from lerobot_fuse.recipes.bag_match import compare, summary_table, write_plot
@@ -603,7 +606,7 @@ def _bag_report(run: Run) -> tuple[dict, str]:
     gap = 100 * (fuse["success"] / fuse["n"] - vision["success"] / vision["n"])
     text = "\n".join(
         [
-            "## Bag: FuSe against vision-only (the task sight cannot solve)",
+            BAG_HEADING,
             "",
             f"One random `{s.backbone}` backbone; {s.bag_episodes} in-order demonstrations recorded with "
             f"touch and sound (FuSe + generative match token, `auxiliary_pass_layout={s.bag_fuse_layout}`) and "
@@ -649,15 +652,15 @@ def stage_report(run: Run) -> None:
     results["scale"] = s.__dict__
     results["stage_seconds"] = timings
     bag_text = ""
-    if "evaluate_bag" in s.stages and (_bag(run) / "eval").is_dir():
-        results["bag"], bag_text = _bag_report(run)
-    elif "evaluate_bag" in s.stages:
-        # The bag stages take about as long as all the others on 2 CPU cores; a run may leave them for later.
-        bag_text = (
-            "## Bag: FuSe against vision-only (the task sight cannot solve)\n\n"
-            f"Not run yet: no bag evaluations under {_bag(run) / 'eval'}. `lerobot-fuse reproduce --scale "
-            f"{s.name} --out {run.out} --stages {' '.join(BAG_STAGES)} report` adds them."
-        )
+    if "evaluate_bag" in s.stages:
+        if (_bag(run) / "eval").is_dir():
+            results["bag"], bag_text = _bag_report(run)
+        else:  # the bag stages take about as long as all the others on 2 CPU cores; a run may leave them
+            bag_text = (
+                f"{BAG_HEADING}\n\n"
+                f"Not run yet: no bag evaluations under {_bag(run) / 'eval'}. `lerobot-fuse reproduce --scale "
+                f"{s.name} --out {run.out} --stages {' '.join(BAG_STAGES)} report` adds them."
+            )
     (run.out / "results.json").write_text(json.dumps(results, indent=2))
     wall = (
         f"Stage wall times (s): {', '.join(f'{k} {v:.0f}' for k, v in timings.items()) or 'n/a'} (each is "
